@@ -1,0 +1,26 @@
+# Bootstraps a project-local virtual environment (.venv) and runs the two README commands.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: setup test run lint
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@command -v apt-get >/dev/null && ! ldconfig -p | grep -q libusb-1.0 && \
+		{ apt-get update -qq && apt-get install -y -qq libusb-1.0-0 libgomp1; } || true
+	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	# torch first and pinned: a CPU build lies on disk; an unpinned torch pulls a multi-GB CUDA build.
+	$(VENV)/bin/pip install -q torch==2.13.0
+	$(VENV)/bin/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+run: setup
+	$(VENV)/bin/python run.py
+
+lint: setup
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .

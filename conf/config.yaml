@@ -1,0 +1,21 @@
+# mvsself: one entry point, `python run.py task=<name>`; every value below can be overridden
+# on the command line (e.g. `data.generator.n_views=30 trainer.max_epochs=5`).
+defaults:
+  - paths: default
+  - data: synthetic
+  - model: cvp_mvsnet
+  - loss: unsupervised
+  - pseudo: default
+  - trainer: cpu
+  - callbacks: default
+  - logger: csv
+  - hydra: default
+  - experiment: null
+  - sweep: null
+  - _self_
+
+# generate | train_unsup | self_train | pseudo | eval | pipeline | summary
+task: pipeline
+seed: 1
+# A checkpoint to start from or evaluate (task=eval).
+ckpt: null

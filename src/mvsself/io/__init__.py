@@ -1,0 +1,35 @@
+"""Readers and writers of the MVSNet / DTU file formats, validated at the edge."""
+
+from mvsself.io.atomic import atomic_path, atomic_write
+from mvsself.io.cameras import read_cam_file, write_cam_file
+from mvsself.io.dtu_gt import ObsMask, read_obs_mask, read_plane, write_obs_mask, write_plane
+from mvsself.io.errors import MVSFormatError
+from mvsself.io.images import image_size, read_image, read_mask, write_image
+from mvsself.io.pairs import Pairs, read_pair_file, write_pair_file
+from mvsself.io.pfm import read_pfm, write_pfm
+from mvsself.io.ply import PointCloud, read_ply, write_ply
+
+__all__ = [
+    "MVSFormatError",
+    "ObsMask",
+    "Pairs",
+    "PointCloud",
+    "atomic_path",
+    "atomic_write",
+    "image_size",
+    "read_cam_file",
+    "read_image",
+    "read_mask",
+    "read_obs_mask",
+    "read_pair_file",
+    "read_pfm",
+    "read_plane",
+    "read_ply",
+    "write_cam_file",
+    "write_image",
+    "write_obs_mask",
+    "write_pair_file",
+    "write_pfm",
+    "write_plane",
+    "write_ply",
+]

@@ -1,0 +1,1 @@
+"""Reconstruction primitives on arrays; the only package that imports Open3D."""

@@ -1,0 +1,70 @@
+"""Dispatch a task by name inside its run folder, and always leave ``metrics.json`` behind."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import lightning as L
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from mvsself.io import atomic_write
+from mvsself.tasks.generate import generate
+from mvsself.tasks.pipeline import pipeline
+from mvsself.tasks.stages import not_implemented
+
+log = logging.getLogger(__name__)
+
+Task = Callable[[DictConfig, Path, dict], None]
+
+TASKS: dict[str, Task] = {
+    "generate": generate,
+    "train_unsup": not_implemented("train_unsup", "unsupervised initialisation", 4),
+    "self_train": not_implemented("self_train", "iterative self-training", 5),
+    "pseudo": not_implemented("pseudo", "a pseudo-label round", 5),
+    "eval": not_implemented("eval", "evaluation", 6),
+    "summary": not_implemented("summary", "the multirun summary", 7),
+    "pipeline": pipeline,
+}
+
+
+def write_metrics(run_dir: Path, metrics: dict) -> Path:
+    """``metrics.json``: one flat object of final values (non-finite numbers become null)."""
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in sorted(metrics.items())}
+    path = run_dir / "metrics.json"
+    with atomic_write(path, "w") as f:
+        json.dump(clean, f, indent=2)
+    return path
+
+
+def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+    """Run ``cfg.task`` in ``run_dir`` (default: Hydra's output folder) and return its metrics.
+
+    Tasks add their final values to a shared ``metrics`` dict as they go, so a task that
+    fails part-way still leaves what it measured (and the composed config) in its folder.
+    """
+    if cfg.task not in TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; expected one of {sorted(TASKS)}")
+    if run_dir is None:
+        run_dir = Path(cfg.paths.output_dir)
+    else:  # called from code (tests, notebooks): the folder replaces Hydra's
+        run_dir = Path(run_dir)
+        with open_dict(cfg):
+            cfg.paths.output_dir = str(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_write(run_dir / "config.yaml", "w") as f:
+        f.write(OmegaConf.to_yaml(cfg, resolve=True))
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    metrics: dict = {}
+    start = time.perf_counter()
+    try:
+        TASKS[cfg.task](cfg, run_dir, metrics)
+    finally:
+        metrics[f"time/{cfg.task}_s"] = time.perf_counter() - start
+        path = write_metrics(run_dir, metrics)
+        log.info("metrics written to %s", path)
+    return metrics

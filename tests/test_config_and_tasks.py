@@ -1,0 +1,109 @@
+"""Every config composes and instantiates; the command line and tasks behave as documented."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+from omegaconf import OmegaConf, open_dict
+
+from conftest import ROOT
+from mvsself.tasks import TASKS, run_task
+from mvsself.tasks.stages import StageNotImplementedError
+
+CONF = ROOT / "conf"
+GROUPS = ["data", "model", "loss", "pseudo", "trainer", "callbacks", "logger", "paths", "experiment", "sweep", "hydra"]
+
+
+def _compose(overrides=()):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def _options(group):
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def test_all_groups_exist():
+    assert all((CONF / g).is_dir() for g in GROUPS)
+
+
+@pytest.mark.parametrize("option", _options("data"))
+def test_every_data_config_instantiates(option, tmp_path):
+    cfg = _compose([f"data={option}", f"paths.output_dir={tmp_path}"])
+    datamodule = instantiate(cfg.data, _convert_="all")
+    assert hasattr(datamodule, "train_dataloader")
+
+
+@pytest.mark.parametrize("group", ["trainer", "callbacks", "logger"])
+def test_every_lightning_config_instantiates(group, tmp_path):
+    for option in _options(group):
+        cfg = _compose([f"{group}={option}", f"paths.output_dir={tmp_path}"])
+        if group == "trainer" and cfg.trainer.accelerator == "gpu":
+            continue  # needs a GPU; composes fine
+        node = cfg[group]
+        built = instantiate(node) if "_target_" in node else {k: instantiate(v) for k, v in node.items()}
+        assert built is not None
+
+
+def test_cfg_job_shows_the_groups():
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "run.py"), "--cfg", "job"], capture_output=True, text=True, check=True
+    ).stdout
+    job = OmegaConf.create(out)
+    for key in ["paths", "data", "model", "loss", "pseudo", "trainer", "callbacks", "logger", "task", "seed"]:
+        assert key in job, key
+    help_text = subprocess.run(
+        [sys.executable, str(ROOT / "run.py"), "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for group in GROUPS[:-1]:
+        if any((CONF / group).glob("*.yaml")):
+            assert f"{group}:" in help_text
+
+
+def test_generate_task_writes_dataset_config_and_metrics(tmp_path):
+    data = tmp_path / "data"
+    cfg = _compose(
+        [
+            "task=generate",
+            f"data.root={data}",
+            "data.generator.n_views=4",
+            "data.generator.n_pair_sources=2",
+            "data.generator.train_scans=[7]",
+            "data.generator.val_scans=[]",
+            "data.generator.test_scans=[]",
+            "data.generator.image_size=[32,24]",
+            "data.generator.n_lights=1",
+            "data.generator.test_light=0",
+        ]
+    )
+    metrics = run_task(cfg, run_dir=tmp_path / "run")
+    assert (data / "Depths/scan7_train/depth_map_0003.pfm").is_file()
+    saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert saved["data/scans_generated"] == 1 and saved["time/generate_s"] > 0 and saved == metrics
+    assert OmegaConf.load(tmp_path / "run" / "config.yaml").data.root == str(data)
+
+
+def test_generate_needs_synthetic_data(tmp_path):
+    cfg = _compose(["task=generate", "data=dtu_scan24"])
+    with pytest.raises(ValueError, match="use data=synthetic"):
+        run_task(cfg, run_dir=tmp_path)
+
+
+def test_unbuilt_stages_fail_clearly_and_still_leave_metrics(tmp_path):
+    for task in ("train_unsup", "self_train", "pseudo", "eval", "summary"):
+        cfg = _compose([f"task={task}"])
+        with pytest.raises(StageNotImplementedError, match=f"task={task}: .* not implemented yet"):
+            run_task(cfg, run_dir=tmp_path / task)
+        assert f"time/{task}_s" in json.loads((tmp_path / task / "metrics.json").read_text())
+
+
+def test_unknown_task(tmp_path):
+    cfg = _compose()
+    with open_dict(cfg):
+        cfg.task = "dance"
+    with pytest.raises(ValueError, match="unknown task 'dance'"):
+        run_task(cfg, run_dir=tmp_path)
+    assert set(TASKS) == {"generate", "train_unsup", "self_train", "pseudo", "eval", "pipeline", "summary"}
