@@ -1,0 +1,2 @@
+# placeholder until the backbone lands
+_target_: mvsself.models.CVPMVSNet
