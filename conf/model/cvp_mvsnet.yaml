@@ -1,2 +1,25 @@
-# placeholder until the backbone lands
+# CVP-MVSNet backbone (mvsself.models.CVPMVSNet). Every constructor argument is listed here and
+# equals the code's default (the reference architecture, 551,585 parameters); a test keeps the two
+# in agreement. Override from the command line, e.g. `model.n_levels=3 model.reference_compat=true`.
 _target_: mvsself.models.CVPMVSNet
+# Pyramid levels for training (paper / reference: 2 at 160x128); inference may pass more.
+n_levels: 2
+# Fronto-parallel planes at the coarsest level, uniform in [depth_min, depth_max] per sample.
+n_planes: 48
+# Per-pixel hypotheses d_up + k * delta, k = -n/2 .. n/2 - 1, at every finer level.
+n_residual: 8
+# delta: hypotheses this many source-image pixels apart along the epipolar lines.
+pixel_interval: 1.0
+# Depth upsampling between levels (the reference: bicubic).
+upsample_mode: bicubic
+# The 2D CNN's nine layers and the 3D U-Net's three widths.
+feature_channels: [64, 64, 64, 32, 32, 32, 16, 16, 16]
+regularizer_channels: [16, 32, 64]
+# Reproduce the reference code's numerics, defects included (off: the corrected model).
+reference_compat: false
+# Sizes not divisible by 2**n_levels are padded at the bottom/right (F.pad mode), outputs cropped back.
+pad_mode: replicate
+# Speed-only execution choices (channels-last, CPU layout fix, folded batch norm in eval).
+fast_kernels: true
+# null, or a dtype name (bfloat16) to autocast the convolutions: faster on CPUs with AMX/AVX-512-BF16.
+conv_autocast: null

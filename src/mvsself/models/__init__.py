@@ -1,0 +1,25 @@
+"""Networks: CVP-MVSNet (the backbone) and loading of its checkpoints."""
+
+from mvsself.models.checkpoint import extract_state_dict, load_reference_checkpoint, strip_prefix
+from mvsself.models.cvp_mvsnet import (
+    CVPMVSNet,
+    CVPMVSNetOutput,
+    expected_depth,
+    level_intrinsics,
+    photometric_confidence,
+    variance_cost,
+    variance_cost_pieces,
+)
+
+__all__ = [
+    "CVPMVSNet",
+    "CVPMVSNetOutput",
+    "expected_depth",
+    "extract_state_dict",
+    "level_intrinsics",
+    "load_reference_checkpoint",
+    "photometric_confidence",
+    "strip_prefix",
+    "variance_cost",
+    "variance_cost_pieces",
+]

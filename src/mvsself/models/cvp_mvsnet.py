@@ -1,0 +1,669 @@
+"""CVP-MVSNet (Yang et al., CVPR 2020): a cost-volume pyramid for multi-view depth.
+
+The network (module names match the public reference checkpoints, so they load strictly):
+
+* ``featurePyramid`` (:class:`FeatureNet`): one 9-layer 2D CNN (3x3 convolutions with bias,
+  LeakyReLU(0.1), channels 3-64-64-64-32-32-32-16-16-16) applied to every level of an image
+  pyramid built by repeated bilinear x0.5 downsampling.
+* ``cost_reg_refine`` (:class:`CostRegularizer`): one 3D U-Net shared by all levels, turning a
+  variance cost volume ``(B, 16, D, H, W)`` into logits ``(B, D, H, W)``.
+
+Forward pass, coarsest level ``L - 1`` first:
+
+1. ``n_planes`` fronto-parallel planes uniform in ``[depth_min, depth_max]`` (per sample); source
+   features warped by plane homographies; cost = variance of the ``1 + N`` view features;
+   softmax over depth; depth = expectation.
+2. Every finer level: upsample the depth x2 (bicubic, as the reference), hypotheses
+   ``d_up + k * delta`` for ``k = -n_residual/2 .. n_residual/2 - 1``; ``delta`` is *per pixel*,
+   the depth step that moves the projection into the source views by ``pixel_interval`` pixels
+   along the epipolar lines, to first order and averaged over the sources
+   (:func:`~mvsself.geometry.hypotheses.pixel_depth_interval`), capped at
+   ``(depth_max - depth_min) / n_residual``; cost by per-pixel projection; same U-Net.
+3. Photometric confidence at the finest level: probability mass of the 4 hypotheses around the
+   expected index (MVSNet).
+
+Inputs are RGB in [0, 1] and are used as they are: the reference code only divides 8-bit
+images by 255 (no mean/std normalisation), so no further normalisation is applied here.
+
+Image sizes: the U-Net halves and doubles every level once, so each level must have even sizes,
+i.e. the input must be divisible by ``2 ** n_levels``. Other sizes are padded at the bottom and
+right (``pad_mode``, replicate by default; the top-left origin and therefore ``K`` are unchanged)
+and every output is cropped back: level ``l`` has ``ceil(H / 2**l) x ceil(W / 2**l)`` pixels, level
+0 exactly the input size. (The reference instead crops DTU's 1200 rows to 1184 in its loader.)
+
+``reference_compat=True`` reproduces the reference code's numerics, defects included:
+
+* variance with its in-place aliasing: the reference view enters the *sum* squared,
+  ``cost = (f0^2 + sum w_i^2) / V - ((f0^2 + sum w_i) / V)^2``;
+* intrinsics per level as ``K[:2] / 2**l`` (no half-pixel shift) and pixel normalisation
+  ``u / ((W - 1) / 2) - 1`` while sampling with ``align_corners=False``;
+* one residual interval per sample: the image mean of the exact one-pixel depth step against the
+  *first* source view (:func:`~mvsself.geometry.hypotheses.reference_depth_interval`), as its
+  test mode computes (its training mode hard-codes 6.8085 mm instead; not reproduced);
+* the plane-sweep range of sample 0 used for the whole batch.
+
+(Then ``CVPMVSNetOutput.intrinsics`` are those reference-style ``K / 2**l`` too.)
+
+Gradients: the expected depths and the probability volumes are differentiable; the finer levels'
+hypotheses carry the gradient of the upsampled coarser depth (as in the reference's training), while
+the sampling coordinates of the cost volumes and the spacing ``delta`` are computed without
+gradient (as in the reference).
+
+Speed and memory (``fast_kernels=True``, equal up to float rounding): channels-last 2D and 3D
+convolutions (oneDNN is ~2x faster with them); on CPU, volumes of batch 1 that PyTorch would send to
+its slow native ``Conv3d`` (N*C*D*H <= 20480, e.g. the fine level of a 160x128 training step) are run
+with permuted spatial axes; batch norm folded into the convolutions in eval mode. Always: the variance
+is accumulated in place one source at a time (never a stacked ``(B, V, C, D, H, W)`` volume); each
+level's features are computed when that level is processed; without autograd (or with
+``keep_volumes=False``) every level's volumes are dropped once it is done and the 2D CNN runs in
+chunks of views. ``conv_autocast`` (e.g. ``"bfloat16"``, off by default) runs the convolutions under
+``torch.autocast``; geometry, variance, softmax and regression stay in the input dtype.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mvsself.geometry.cameras import crop_intrinsics, scale_intrinsics
+from mvsself.geometry.hypotheses import (
+    pixel_depth_interval,
+    plane_sweep_depths,
+    reference_depth_interval,
+    residual_hypotheses,
+)
+from mvsself.geometry.warping import relative_pose, warp_by_depth, warp_by_homography
+
+__all__ = [
+    "CVPMVSNet",
+    "CVPMVSNetOutput",
+    "ConvBnReLU3d",
+    "CostRegularizer",
+    "FeatureNet",
+    "expected_depth",
+    "level_intrinsics",
+    "photometric_confidence",
+    "variance_cost",
+    "variance_cost_pieces",
+]
+
+REFERENCE_FEATURE_CHANNELS = (64, 64, 64, 32, 32, 32, 16, 16, 16)
+REFERENCE_REGULARIZER_CHANNELS = (16, 32, 64)
+_FEATURE_CHUNK_PIXELS = 1 << 22  # without autograd, the 2D CNN sees at most this many pixels per call
+
+
+@dataclass
+class CVPMVSNetOutput:
+    """What :meth:`CVPMVSNet.forward` returns. Every list is ordered by level, level 0 (input resolution) first.
+
+    Attributes:
+        depths: ``L`` tensors ``(B, H_l, W_l)``, the expected depth of each level (scene units).
+        confidence: ``(B, H, W)`` photometric confidence of the finest level, in [0, 1] (no gradient).
+        prob_volumes: ``L`` tensors ``(B, D_l, H_l, W_l)``, softmax over the hypotheses (empty when
+            volumes were not kept).
+        hypotheses: ``L`` tensors ``(B, D_l, H_l, W_l)``, the depth of every hypothesis; for the
+            coarsest level an expanded view of the ``(B, D, 1, 1)`` planes (empty when not kept).
+            Gradients flow through the finer levels' hypotheses into the coarser depth.
+        intrinsics: ``L`` tensors ``(B, V, 3, 3)``, the intrinsics used for level ``l`` (for images of
+            ``H_l x W_l`` pixels).
+        images: ``L`` tensors ``(B, V, 3, H_l, W_l)``, the image pyramid the network saw (views).
+    """
+
+    depths: list[Tensor]
+    confidence: Tensor
+    prob_volumes: list[Tensor] = field(default_factory=list)
+    hypotheses: list[Tensor] = field(default_factory=list)
+    intrinsics: list[Tensor] = field(default_factory=list)
+    images: list[Tensor] = field(default_factory=list)
+
+    @property
+    def depth(self) -> Tensor:
+        """The finest depth map ``(B, H, W)``."""
+        return self.depths[0]
+
+
+class FeatureNet(nn.Module):
+    """The 2D CNN shared by every pyramid level: ``(N, 3, H, W)`` -> ``(N, C_out, H, W)``.
+
+    Layer ``i`` is ``nn.Sequential(Conv2d(3x3, stride 1, pad 1, bias), LeakyReLU)``, named
+    ``conv0aa, conv0ba, conv0bb, ...`` as in the reference.
+    """
+
+    def __init__(
+        self,
+        channels: Sequence[int] = REFERENCE_FEATURE_CHANNELS,
+        in_channels: int = 3,
+        negative_slope: float = 0.1,
+    ) -> None:
+        super().__init__()
+        channels = [int(c) for c in channels]
+        if not channels:
+            raise ValueError("FeatureNet needs at least one layer")
+        names = ["conv0aa"] + [f"conv0b{chr(ord('a') + i)}" for i in range(len(channels) - 1)]
+        for name, c_in, c_out in zip(names, [in_channels, *channels[:-1]], channels, strict=True):
+            layer = nn.Sequential(
+                nn.Conv2d(c_in, c_out, kernel_size=3, stride=1, padding=1, bias=True),
+                nn.LeakyReLU(negative_slope, inplace=True),
+            )
+            self.add_module(name, layer)
+        self.out_channels = channels[-1]
+
+    def forward(self, images: Tensor) -> Tensor:
+        x = images
+        for layer in self.children():
+            x = layer(x)
+        return x
+
+
+# PyTorch (2.x, CPU, float32) runs a convolution whose input has batch 1 and N*C*D*H <= 20480 with a
+# slow native kernel instead of oneDNN (a heuristic in ATen's Convolution.cpp). 3D convolutions are
+# symmetric in their spatial axes, so such volumes are run as (N, C, H, W, D) instead, with the kernels
+# permuted alike: same result, oneDNN speed.
+_NATIVE_CONV_LIMIT = 20480
+
+
+def fold_batchnorm(weight: Tensor, bias: Tensor | None, bn: nn.BatchNorm3d, out_dim: int = 0) -> tuple[Tensor, Tensor]:
+    """Weight and bias of a convolution followed by ``bn`` in eval mode, as one convolution.
+
+    ``out_dim`` is the output-channel axis of ``weight`` (0 for ``Conv3d``, 1 for ``ConvTranspose3d``).
+    """
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    shape = [1] * weight.dim()
+    shape[out_dim] = -1
+    shift = bn.bias - bn.running_mean * scale
+    if bias is not None:
+        shift = shift + bias * scale
+    return weight * scale.view(shape), shift
+
+
+def _permute_spatial(t: tuple[int, ...]) -> tuple[int, ...]:
+    return (t[1], t[2], t[0])
+
+
+def _conv3d(
+    conv: nn.Conv3d | nn.ConvTranspose3d, x: Tensor, weight: Tensor, bias: Tensor | None, permuted: bool
+) -> Tensor:
+    stride, padding, dilation = conv.stride, conv.padding, conv.dilation
+    if permuted:  # x is (N, C, H, W, D): permute the kernel and the per-axis settings alike
+        weight = weight.permute(0, 1, 3, 4, 2)
+        stride, padding, dilation = _permute_spatial(stride), _permute_spatial(padding), _permute_spatial(dilation)
+    if isinstance(conv, nn.ConvTranspose3d):
+        output_padding = _permute_spatial(conv.output_padding) if permuted else conv.output_padding
+        return F.conv_transpose3d(x, weight, bias, stride, padding, output_padding, conv.groups, dilation)
+    return F.conv3d(x, weight, bias, stride, padding, dilation, conv.groups)
+
+
+def _conv_bn_relu(
+    conv: nn.Conv3d | nn.ConvTranspose3d, bn: nn.BatchNorm3d, x: Tensor, permuted: bool, fold: bool
+) -> Tensor:
+    if not fold or bn.training or bn.running_mean is None:
+        y = bn(_conv3d(conv, x, conv.weight, conv.bias, permuted))
+    else:  # eval: fold the normalisation into the convolution (one pass less over the volume)
+        w, b = fold_batchnorm(conv.weight, conv.bias, bn, out_dim=1 if isinstance(conv, nn.ConvTranspose3d) else 0)
+        y = _conv3d(conv, x, w, b, permuted)
+    return F.relu(y, inplace=True)
+
+
+class ConvBnReLU3d(nn.Module):
+    """``Conv3d`` (no bias) + ``BatchNorm3d`` + ReLU, with the reference's ``conv`` / ``bn`` names."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv = nn.Conv3d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1, bias=False)
+        self.bn = nn.BatchNorm3d(out_channels)
+
+    def forward(self, x: Tensor, permuted: bool = False, fold: bool = False) -> Tensor:
+        return _conv_bn_relu(self.conv, self.bn, x, permuted, fold)
+
+
+class CostRegularizer(nn.Module):
+    """The 3D U-Net: cost ``(B, C_in, D, H, W)`` -> logits ``(B, D, H, W)``; ``D, H, W`` must be even.
+
+    ``channels = (c0, c1, c2)``: two ``c0`` stages at full resolution, a stride-2 stage to ``c1``
+    with two more ``c1`` stages, three ``c2`` stages, a stride-1 transposed convolution back to
+    ``c1`` added to the ``c1`` stage, a stride-2 transposed convolution back to ``c0`` added to the
+    first stage, and a final 3D convolution (with bias) to one channel.
+
+    ``fast_kernels`` (speed only): run channels-last, on CPU permute the spatial axes of volumes
+    that PyTorch would send to its slow native kernel (see ``_NATIVE_CONV_LIMIT``), and in eval mode
+    fold the batch norms into the convolutions.
+    """
+
+    def __init__(
+        self,
+        in_channels: int = 16,
+        channels: Sequence[int] = REFERENCE_REGULARIZER_CHANNELS,
+        fast_kernels: bool = True,
+    ) -> None:
+        super().__init__()
+        c0, c1, c2 = (int(c) for c in channels)
+        self.conv0 = ConvBnReLU3d(in_channels, c0)
+        self.conv0a = ConvBnReLU3d(c0, c0)
+        self.conv1 = ConvBnReLU3d(c0, c1, stride=2)
+        self.conv2 = ConvBnReLU3d(c1, c1)
+        self.conv2a = ConvBnReLU3d(c1, c1)
+        self.conv3 = ConvBnReLU3d(c1, c2)
+        self.conv4 = ConvBnReLU3d(c2, c2)
+        self.conv4a = ConvBnReLU3d(c2, c2)
+        self.conv5 = nn.Sequential(
+            nn.ConvTranspose3d(c2, c1, kernel_size=3, padding=1, output_padding=0, stride=1, bias=False),
+            nn.BatchNorm3d(c1),
+            nn.ReLU(inplace=True),
+        )
+        self.conv6 = nn.Sequential(
+            nn.ConvTranspose3d(c1, c0, kernel_size=3, padding=1, output_padding=1, stride=2, bias=False),
+            nn.BatchNorm3d(c0),
+            nn.ReLU(inplace=True),
+        )
+        self.prob0 = nn.Conv3d(c0, 1, kernel_size=3, stride=1, padding=1)
+        self.fast_kernels = bool(fast_kernels)
+        self._widths = (min(in_channels, c0), min(c1, c2))
+
+    def _use_permuted(self, cost: Tensor) -> bool:
+        if not self.fast_kernels or cost.device.type != "cpu" or cost.dtype != torch.float32:
+            return False
+        if torch.is_autocast_enabled("cpu"):  # reduced-precision convolutions always go to oneDNN
+            return False
+        B, _, D, H, W = cost.shape
+        if B > 1:  # batches > 1 always get oneDNN
+            return False
+        full, half = self._widths
+        smallest = min(full * D * H, half * (D // 2) * (H // 2))
+        return smallest <= _NATIVE_CONV_LIMIT < min(full * H * W, half * (H // 2) * (W // 2))
+
+    def forward(self, cost: Tensor) -> Tensor:
+        if any(s % 2 for s in cost.shape[-3:]):
+            raise ValueError(f"the cost volume's depth, height and width must be even, got {tuple(cost.shape[-3:])}")
+        permuted = self._use_permuted(cost)
+        if permuted:
+            cost = cost.permute(0, 1, 3, 4, 2)
+        if self.fast_kernels:
+            cost = cost.contiguous(memory_format=torch.channels_last_3d)
+        grad = torch.is_grad_enabled()
+        p, f = permuted, self.fast_kernels
+        c0 = self.conv0a(self.conv0(cost, p, f), p, f)
+        del cost
+        c2 = self.conv2a(self.conv2(self.conv1(c0, p, f), p, f), p, f)
+        c4 = self.conv4a(self.conv4(self.conv3(c2, p, f), p, f), p, f)
+        # Without autograd the skip connections are added in place (saves a full-size volume).
+        c5 = _conv_bn_relu(self.conv5[0], self.conv5[1], c4, p, f)
+        del c4
+        c5 = c2 + c5 if grad else c5.add_(c2)
+        del c2
+        c6 = _conv_bn_relu(self.conv6[0], self.conv6[1], c5, p, f)
+        del c5
+        c6 = c0 + c6 if grad else c6.add_(c0)
+        del c0
+        logits = _conv3d(self.prob0, c6, self.prob0.weight, self.prob0.bias, permuted).squeeze(1)
+        return logits.permute(0, 3, 1, 2).contiguous() if permuted else logits
+
+
+def variance_cost(
+    ref: Tensor,
+    warped: Iterable[Tensor] | None = None,
+    *,
+    reference_compat: bool = False,
+    memory_format: torch.memory_format = torch.contiguous_format,
+) -> Tensor:
+    """Variance of ``1 + N`` feature volumes over the views (the CVP-MVSNet / MVSNet cost).
+
+    Args:
+        ref: ``(B, C, 1, H, W)`` or ``(B, C, D, H, W)`` reference features (broadcast over depth).
+        warped: the ``N >= 1`` warped source volumes ``(B, C, D, H, W)``; any iterable, consumed
+            one at a time (pass a generator to keep only one warped volume alive).
+        reference_compat: reproduce the reference's aliasing defect, where the reference features
+            enter the sum squared: ``(f0^2 + sum w^2) / V - ((f0^2 + sum w) / V)^2``.
+        memory_format: layout of the result (the last step writes it directly, without autograd).
+
+    Returns:
+        ``(B, C, D, H, W)`` ``mean(f^2) - mean(f)^2``. Accumulated in place (autograd-safe).
+    """
+    ref_sq = ref * ref
+    total = squares = None
+    n_views = 1
+    for w in warped or ():
+        n_views += 1
+        if total is None:
+            total = w + (ref_sq if reference_compat else ref)
+            squares = torch.addcmul(ref_sq, w, w)
+        else:
+            total.add_(w)
+            squares.addcmul_(w, w)
+        del w
+    if total is None:
+        raise ValueError("variance_cost needs at least one source volume")
+    total.div_(n_views)
+    squares.div_(n_views)
+    if torch.is_grad_enabled() or squares.is_contiguous(memory_format=memory_format):
+        return squares.addcmul_(total, total, value=-1.0).contiguous(memory_format=memory_format)
+    out = torch.empty_like(squares, memory_format=memory_format)
+    return torch.addcmul(squares, total, total, value=-1.0, out=out)
+
+
+def variance_cost_pieces(
+    ref: Tensor,
+    n_sources: int,
+    depth_size: int,
+    warp_piece: Callable[[int, int, int, int, int], Tensor],
+    *,
+    reference_compat: bool = False,
+    memory_format: torch.memory_format = torch.contiguous_format,
+    piece_bytes: int = 16 << 20,
+) -> Tensor:
+    """:func:`variance_cost` without autograd, from warps of small pieces of the volume.
+
+    ``warp_piece(i, d0, d1, r0, r1)`` returns source ``i``'s (1-based) warped features for
+    hypotheses ``d0:d1`` and reference rows ``r0:r1``, ``(B, C, d1 - d0, r1 - r0, W)``. Pieces are
+    at most ``piece_bytes`` (glibc then recycles their memory instead of mapping fresh zeroed pages
+    for every large temporary, which costs as much as the warping itself on CPU). ``ref`` is
+    ``(B, C, 1, H, W)``.
+    """
+    B, C, _, H, W = ref.shape
+    shape = (B, C, depth_size, H, W)
+    ref_sq = ref * ref
+    total = (ref_sq if reference_compat else ref).expand(shape).contiguous()
+    squares = ref_sq.expand(shape).contiguous()
+    row_bytes = B * C * W * ref.element_size()
+    if row_bytes * H <= piece_bytes:  # whole planes, several at a time
+        k = piece_bytes // (row_bytes * H)
+        pieces = [(d, min(d + k, depth_size), 0, H) for d in range(0, depth_size, k)]
+    else:  # one plane, several rows at a time
+        rows = max(1, piece_bytes // row_bytes)
+        pieces = [(d, d + 1, r, min(r + rows, H)) for d in range(depth_size) for r in range(0, H, rows)]
+    for i in range(1, n_sources + 1):
+        for d0, d1, r0, r1 in pieces:
+            w = warp_piece(i, d0, d1, r0, r1)
+            total[:, :, d0:d1, r0:r1].add_(w)
+            squares[:, :, d0:d1, r0:r1].addcmul_(w, w)
+            del w
+    n_views = n_sources + 1
+    total.div_(n_views)
+    squares.div_(n_views)
+    out = torch.empty_like(squares, memory_format=memory_format)
+    return torch.addcmul(squares, total, total, value=-1.0, out=out)
+
+
+def expected_depth(prob: Tensor, hypotheses: Tensor) -> Tensor:
+    """Depth regression ``sum_d P(d) d``: ``prob`` ``(B, D, H, W)``, ``hypotheses`` broadcastable -> ``(B, H, W)``."""
+    return (prob * hypotheses).sum(1)
+
+
+def photometric_confidence(prob: Tensor) -> Tensor:
+    """MVSNet's photometric confidence ``(B, H, W)`` of a probability volume ``(B, D, H, W)``.
+
+    With ``k = floor(sum_d P(d) d)`` the expected hypothesis index, the confidence is
+    ``P(k - 1) + P(k) + P(k + 1) + P(k + 2)`` (zero outside ``[0, D)``). No gradient.
+    """
+    with torch.no_grad():
+        n = prob.shape[1]
+        idx = torch.arange(n, device=prob.device, dtype=prob.dtype).view(1, n, 1, 1)
+        k = (prob * idx).sum(1, keepdim=True).long().clamp_(0, n - 1)  # floor for non-negative values
+        padded = F.pad(prob, (0, 0, 0, 0, 1, 2))  # padded[:, j] = prob[:, j - 1]
+        conf = sum(padded.gather(1, k + j) for j in range(4))
+        return conf.squeeze(1)
+
+
+def level_intrinsics(K: Tensor, level: int, *, reference_compat: bool = False) -> Tensor:
+    """Intrinsics ``(..., 3, 3)`` for pyramid level ``level`` (images ``2**level`` times smaller).
+
+    Default: the pixel-centre-correct :func:`~mvsself.geometry.cameras.scale_intrinsics`.
+    ``reference_compat``: the reference's ``K[:2] / 2**level``.
+    """
+    if level == 0:
+        return K
+    s = 0.5**level
+    if reference_compat:
+        K = K.clone()
+        K[..., :2, :] = K[..., :2, :] * s
+        return K
+    return scale_intrinsics(K, s, s)
+
+
+class CVPMVSNet(nn.Module):
+    """CVP-MVSNet; the defaults build the reference architecture (551,585 trainable parameters).
+
+    Args:
+        n_levels: pyramid levels used when ``forward`` gets no ``n_levels`` (the training setting;
+            inference may use more or fewer with the same weights).
+        n_planes: fronto-parallel planes at the coarsest level (even).
+        n_residual: per-pixel hypotheses at every finer level (even).
+        pixel_interval: spacing of the residual hypotheses, in source-image pixels.
+        upsample_mode: how the depth is upsampled between levels (``interpolate`` mode).
+        feature_channels: output channels of the 2D CNN's layers.
+        regularizer_channels: the U-Net's three widths.
+        reference_compat: reproduce the reference code's numerics (see the module docstring).
+        pad_mode: ``F.pad`` mode for sizes not divisible by ``2 ** n_levels``.
+        fast_kernels: speed-only execution choices: channels-last convolutions; on CPU, permuted
+            spatial axes where PyTorch would use its slow native 3D convolution; batch norm folded
+            into the convolutions in eval mode. Equal up to float rounding; ``False`` runs plain
+            NCHW modules like the reference.
+        conv_autocast: ``None`` or a dtype name (``"bfloat16"``, ``"float16"``) for autocast of the
+            convolutions (speed; changes the numerics slightly).
+    """
+
+    def __init__(
+        self,
+        n_levels: int = 2,
+        n_planes: int = 48,
+        n_residual: int = 8,
+        pixel_interval: float = 1.0,
+        upsample_mode: str = "bicubic",
+        feature_channels: Sequence[int] = REFERENCE_FEATURE_CHANNELS,
+        regularizer_channels: Sequence[int] = REFERENCE_REGULARIZER_CHANNELS,
+        reference_compat: bool = False,
+        pad_mode: str = "replicate",
+        fast_kernels: bool = True,
+        conv_autocast: str | None = None,
+    ) -> None:
+        super().__init__()
+        if n_levels < 1:
+            raise ValueError(f"n_levels must be >= 1, got {n_levels}")
+        for name, value in (("n_planes", n_planes), ("n_residual", n_residual)):
+            if value < 2 or value % 2:
+                raise ValueError(f"{name} must be even and >= 2 (the U-Net halves the depth axis), got {value}")
+        if conv_autocast is not None and not isinstance(getattr(torch, str(conv_autocast), None), torch.dtype):
+            raise ValueError(f"conv_autocast must be None or a torch dtype name, got {conv_autocast!r}")
+        # Registration order = the reference state-dict order.
+        self.featurePyramid = FeatureNet(feature_channels)
+        self.cost_reg_refine = CostRegularizer(self.featurePyramid.out_channels, regularizer_channels, fast_kernels)
+        self.n_levels = int(n_levels)
+        self.n_planes = int(n_planes)
+        self.n_residual = int(n_residual)
+        self.pixel_interval = float(pixel_interval)
+        self.upsample_mode = str(upsample_mode)
+        self.reference_compat = bool(reference_compat)
+        self.pad_mode = str(pad_mode)
+        self.conv_autocast = conv_autocast
+
+    @property
+    def fast_kernels(self) -> bool:
+        """Speed-only execution choices on/off (shared with the U-Net)."""
+        return self.cost_reg_refine.fast_kernels
+
+    @fast_kernels.setter
+    def fast_kernels(self, value: bool) -> None:
+        self.cost_reg_refine.fast_kernels = bool(value)
+
+    # ------------------------------------------------------------------ helpers
+    def _autocast(self, device: torch.device):
+        if self.conv_autocast is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=device.type, dtype=getattr(torch, self.conv_autocast))
+
+    def _features(self, images: Tensor) -> list[Tensor]:
+        """Features of one level: images ``(B, V, 3, h, w)`` -> ``V`` tensors ``(B, C, h, w)``.
+
+        View-major batches, so that each view's features are one contiguous block. With autograd
+        all views go in one call; without, in chunks of at most ``_FEATURE_CHUNK_PIXELS`` pixels
+        (bounds the memory of the 64-channel activations at high resolution).
+        """
+        B, V = images.shape[:2]
+        dtype = images.dtype
+        fmt = torch.channels_last if self.fast_kernels else torch.contiguous_format
+        x = images.transpose(0, 1).reshape(V * B, *images.shape[2:])
+        per_chunk = V if torch.is_grad_enabled() else max(1, _FEATURE_CHUNK_PIXELS // (B * x[0, 0].numel()))
+        feats: list[Tensor] = []
+        with self._autocast(images.device):
+            for v0 in range(0, V, per_chunk):
+                chunk = x[v0 * B : (v0 + per_chunk) * B].contiguous(memory_format=fmt)
+                feats.extend(self.featurePyramid(chunk).to(dtype).split(B, dim=0))
+        return feats
+
+    def _cost_volume(self, feats: list[Tensor], K: Tensor, src_T_ref: Tensor, hypo: Tensor, planes: bool) -> Tensor:
+        """Variance cost ``(B, C, D, h, w)`` of one level.
+
+        ``feats``: the ``V`` views' features ``(B, C, h, w)``; ``K`` ``(B, V, 3, 3)`` for this level;
+        ``hypo``: plane depths ``(B, D)`` (``planes=True``, homography warps) or per-pixel depths
+        ``(B, D, h, w)`` (projection warps), without gradient. Without autograd the volume is
+        built from small pieces (see :func:`variance_cost_pieces`).
+        """
+        compat = self.reference_compat
+        fmt = torch.channels_last_3d if self.fast_kernels else torch.contiguous_format
+        h, w = feats[0].shape[-2:]
+        # The warped volumes come out of grid_sample as contiguous NCDHW: match that layout.
+        ref = feats[0].contiguous().unsqueeze(2)
+
+        def warp(i: int, d0: int = 0, d1: int | None = None, r0: int = 0, r1: int | None = None) -> Tensor:
+            K_ref = crop_intrinsics(K[:, 0], 0, r0) if r0 else K[:, 0]  # rows r0: of the reference
+            if planes:
+                rows = (h if r1 is None else r1) - r0
+                return warp_by_homography(
+                    feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1], rows, w, compat
+                )
+            return warp_by_depth(feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1, r0:r1], compat)
+
+        if torch.is_grad_enabled():
+            warped = (warp(i) for i in range(1, len(feats)))
+            return variance_cost(ref, warped, reference_compat=compat, memory_format=fmt)
+        return variance_cost_pieces(
+            ref, len(feats) - 1, hypo.shape[1], warp, reference_compat=compat, memory_format=fmt
+        )
+
+    def _regularize(self, cost: Tensor) -> Tensor:
+        with self._autocast(cost.device):
+            logits = self.cost_reg_refine(cost)
+        return logits.to(cost.dtype)
+
+    def _upsample(self, depth: Tensor) -> Tensor:
+        align = {"align_corners": False} if self.upsample_mode in ("linear", "bilinear", "bicubic") else {}
+        return F.interpolate(depth.unsqueeze(1), scale_factor=2, mode=self.upsample_mode, **align).squeeze(1)
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        images: Tensor,
+        intrinsics: Tensor,
+        extrinsics: Tensor,
+        depth_min: Tensor,
+        depth_max: Tensor,
+        n_levels: int | None = None,
+        keep_volumes: bool | None = None,
+    ) -> CVPMVSNetOutput:
+        """Depth of view 0 of every sample.
+
+        Args:
+            images: ``(B, V, 3, H, W)`` RGB in [0, 1]; view 0 is the reference, ``V >= 2``.
+            intrinsics: ``(B, V, 3, 3)`` for images of ``H x W`` pixels.
+            extrinsics: ``(B, V, 4, 4)`` world->camera.
+            depth_min, depth_max: ``(B,)`` reference depth range (scene units).
+            n_levels: pyramid levels (default: the constructor's).
+            keep_volumes: keep the per-level probability volumes and hypotheses in the output;
+                default: only when autograd is enabled.
+
+        Returns:
+            :class:`CVPMVSNetOutput`; tensors in ``images``' dtype and device.
+        """
+        if images.dim() != 5 or images.shape[2] != 3:
+            raise ValueError(f"images must be (B, V, 3, H, W), got {tuple(images.shape)}")
+        B, V, _, H, W = images.shape
+        if V < 2:
+            raise ValueError("CVP-MVSNet needs a reference view and at least one source view")
+        L = self.n_levels if n_levels is None else int(n_levels)
+        if L < 1:
+            raise ValueError(f"n_levels must be >= 1, got {L}")
+        keep = torch.is_grad_enabled() if keep_volumes is None else bool(keep_volumes)
+        compat = self.reference_compat
+        dtype, device = images.dtype, images.device
+        intrinsics = intrinsics.to(dtype)
+        extrinsics = extrinsics.to(dtype)
+        depth_min = torch.as_tensor(depth_min, dtype=dtype, device=device).reshape(-1).expand(B)
+        depth_max = torch.as_tensor(depth_max, dtype=dtype, device=device).reshape(-1).expand(B)
+
+        # Pad to a multiple of 2**L at the bottom / right: K is unchanged.
+        m = 2**L
+        Hp, Wp = math.ceil(H / m) * m, math.ceil(W / m) * m
+        x = images.reshape(B * V, 3, H, W)
+        if (Hp, Wp) != (H, W):
+            x = F.pad(x, (0, Wp - W, 0, Hp - H), mode=self.pad_mode)
+        pyramid = [x.view(B, V, 3, Hp, Wp)]
+        for _ in range(1, L):
+            x = F.interpolate(x, scale_factor=0.5, mode="bilinear", align_corners=False)
+            pyramid.append(x.view(B, V, 3, *x.shape[-2:]))
+        Ks = [level_intrinsics(intrinsics, level, reference_compat=compat) for level in range(L)]
+        src_T_ref = relative_pose(extrinsics[:, :1], extrinsics[:, 1:])  # (B, N, 4, 4)
+
+        depths: list[Tensor] = []
+        probs: list[Tensor] = []
+        hypos: list[Tensor] = []
+        depth = prob = None
+        for level in range(L - 1, -1, -1):
+            K = Ks[level]
+            feats = self._features(pyramid[level])
+            h, w = feats[0].shape[-2:]
+            if level == L - 1:
+                lo, hi = (depth_min[:1].expand(B), depth_max[:1].expand(B)) if compat else (depth_min, depth_max)
+                planes = plane_sweep_depths(lo, hi, self.n_planes).detach()  # (B, D)
+                hypo = planes[:, :, None, None]
+                cost = self._cost_volume(feats, K, src_T_ref, planes, planes=True)
+            else:
+                depth_up = self._upsample(depth)
+                with torch.no_grad():
+                    d = depth_up.detach()
+                    if compat:
+                        delta = reference_depth_interval(
+                            d, K[:, 0], K[:, 1], src_T_ref[:, 0], self.pixel_interval
+                        ).view(B, 1, 1)
+                    else:
+                        cap = ((depth_max - depth_min) / self.n_residual).view(B, 1, 1)
+                        delta = pixel_depth_interval(d, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap)
+                hypo = residual_hypotheses(depth_up, delta, self.n_residual)  # (B, n, h, w)
+                cost = self._cost_volume(feats, K, src_T_ref, hypo.detach(), planes=False)
+            del feats
+            logits = self._regularize(cost)
+            del cost
+            prob = torch.softmax(logits, dim=1)
+            del logits
+            depth = expected_depth(prob, hypo)
+            depths.append(depth)
+            if keep:
+                probs.append(prob)
+                hypos.append(hypo.expand(B, -1, h, w))
+            elif level:
+                prob = None
+        confidence = photometric_confidence(prob)
+
+        # Back to level-0-first order and to the input size (the top-left part of every level).
+        def crop(t: Tensor, level: int) -> Tensor:
+            return t[..., : math.ceil(H / 2**level), : math.ceil(W / 2**level)]
+
+        levels = range(L)
+        return CVPMVSNetOutput(
+            depths=[crop(t, lv) for t, lv in zip(reversed(depths), levels, strict=True)],
+            confidence=crop(confidence, 0),
+            prob_volumes=[crop(t, lv) for t, lv in zip(reversed(probs), levels, strict=True)] if keep else [],
+            hypotheses=[crop(t, lv) for t, lv in zip(reversed(hypos), levels, strict=True)] if keep else [],
+            intrinsics=Ks,
+            images=[crop(p, lv) for p, lv in zip(pyramid, levels, strict=True)],
+        )
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_levels={self.n_levels}, n_planes={self.n_planes}, n_residual={self.n_residual}, "
+            f"pixel_interval={self.pixel_interval}, reference_compat={self.reference_compat}"
+        )

@@ -1,0 +1,346 @@
+"""CVP-MVSNet: architecture contract, shapes, numerics of its parts, compatibility switches."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mvsself.geometry.cameras import scale_intrinsics, unproject
+from mvsself.geometry.warping import relative_pose, sample_source, warp_by_homography
+from mvsself.models import (
+    CVPMVSNet,
+    CVPMVSNetOutput,
+    expected_depth,
+    level_intrinsics,
+    photometric_confidence,
+    variance_cost,
+    variance_cost_pieces,
+)
+
+REFERENCE_NAMES = Path(__file__).resolve().parents[3] / "shared" / "reference_cvp_mvsnet_state_dict.txt"
+
+
+def run(model, batch, **kw) -> CVPMVSNetOutput:
+    return model(**batch, **kw)
+
+
+# ----------------------------------------------------------------------------- architecture contract
+def test_default_model_has_the_reference_parameter_count():
+    model = CVPMVSNet()
+    assert sum(p.numel() for p in model.parameters() if p.requires_grad) == 551_585
+
+
+@pytest.mark.skipif(not REFERENCE_NAMES.exists(), reason="shared reference state-dict listing not available")
+def test_state_dict_names_and_shapes_match_the_reference_exactly():
+    expected = []
+    for line in REFERENCE_NAMES.read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, shape = line.split("\t")
+            expected.append((name, shape.strip()))
+    ours = [(k, str(tuple(v.shape))) for k, v in CVPMVSNet().state_dict().items()]
+    assert ours == expected
+
+
+def test_invalid_settings_are_rejected(batch_factory):
+    with pytest.raises(ValueError):
+        CVPMVSNet(n_planes=47)
+    with pytest.raises(ValueError):
+        CVPMVSNet(n_residual=7)
+    with pytest.raises(ValueError):
+        CVPMVSNet(n_levels=0)
+    with pytest.raises(ValueError):
+        CVPMVSNet(conv_autocast="bf16")
+    b = batch_factory(V=2, H=16, W=16)
+    one_view = {k: (v[:, :1] if k in ("images", "intrinsics", "extrinsics") else v) for k, v in b.items()}
+    with pytest.raises(ValueError):
+        CVPMVSNet(n_planes=8)(**one_view, n_levels=1)
+
+
+# ----------------------------------------------------------------------------- shapes
+@pytest.mark.parametrize(
+    ("B", "V", "H", "W", "L"),
+    [(1, 2, 48, 64, 1), (2, 3, 48, 64, 2), (1, 4, 64, 80, 3), (1, 3, 150, 200, 4), (2, 2, 37, 51, 2)],
+)
+def test_output_shapes_over_sizes_levels_and_views(batch_factory, B, V, H, W, L):
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8, n_residual=4)
+    batch = batch_factory(B=B, V=V, H=H, W=W)
+    out = run(model, batch, n_levels=L)
+    sizes = [(math.ceil(H / 2**lv), math.ceil(W / 2**lv)) for lv in range(L)]
+    assert [tuple(d.shape) for d in out.depths] == [(B, *s) for s in sizes]
+    assert out.depth.shape == (B, H, W)
+    assert out.confidence.shape == (B, H, W)
+    planes = [8 if lv == L - 1 else 4 for lv in range(L)]
+    assert [tuple(p.shape) for p in out.prob_volumes] == [(B, n, *s) for n, s in zip(planes, sizes, strict=True)]
+    assert [tuple(h.shape) for h in out.hypotheses] == [(B, n, *s) for n, s in zip(planes, sizes, strict=True)]
+    assert [tuple(i.shape) for i in out.images] == [(B, V, 3, *s) for s in sizes]
+    assert [tuple(k.shape) for k in out.intrinsics] == [(B, V, 3, 3)] * L
+    for p in out.prob_volumes:
+        torch.testing.assert_close(p.sum(1), torch.ones_like(p[:, 0]))
+    assert ((out.confidence >= 0) & (out.confidence <= 1 + 1e-6)).all()
+    for d in out.depths:
+        assert torch.isfinite(d).all()
+
+
+def test_odd_size_is_padded_not_distorted(batch_factory):
+    """200x150 with 4 levels (like 1600x1200 with 5): padding bottom/right keeps K, outputs come back cropped."""
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8).eval()
+    batch = batch_factory(H=150, W=200)
+    with torch.no_grad():
+        out = run(model, batch, n_levels=4)
+        padded = dict(batch)
+        x = batch["images"].flatten(0, 1)
+        padded["images"] = F.pad(x, (0, 8, 0, 10), mode="replicate").view(1, 3, 3, 160, 208)
+        ref = run(model, padded, n_levels=4)
+    assert out.depth.shape == (1, 150, 200)
+    torch.testing.assert_close(out.depth, ref.depth[:, :150, :200])
+    torch.testing.assert_close(out.depths[3], ref.depths[3][:, :19, :25])
+    torch.testing.assert_close(out.confidence, ref.confidence[:, :150, :200])
+
+
+def test_more_levels_at_inference_with_the_same_weights(batch_factory):
+    model = CVPMVSNet(n_levels=2, n_planes=8).eval()
+    batch = batch_factory(H=64, W=80)
+    with torch.no_grad():
+        assert len(run(model, batch).depths) == 2
+        assert len(run(model, batch, n_levels=4).depths) == 4
+
+
+def test_level_images_and_intrinsics(batch_factory):
+    model = CVPMVSNet(n_planes=8)
+    batch = batch_factory(H=48, W=64)
+    out = run(model, batch, n_levels=2)
+    torch.testing.assert_close(out.images[0], batch["images"])
+    torch.testing.assert_close(out.images[1], F.avg_pool2d(batch["images"].flatten(0, 1), 2).view(1, 3, 3, 24, 32))
+    torch.testing.assert_close(out.intrinsics[1], scale_intrinsics(batch["intrinsics"], 0.5, 0.5))
+
+
+# ----------------------------------------------------------------------------- dtype, autograd, memory modes
+def test_float64_inputs_give_float64_outputs(batch_factory):
+    model = CVPMVSNet(n_planes=8).double().eval()
+    with torch.no_grad():
+        out = run(model, batch_factory(H=32, W=32, dtype=torch.float64), n_levels=2)
+    assert out.depth.dtype == torch.float64 and out.confidence.dtype == torch.float64
+
+
+def test_gradients_reach_every_parameter_through_depths_and_volumes(batch_factory):
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8)
+    out = run(model, batch_factory(H=32, W=48), n_levels=2)
+    assert out.hypotheses[0].requires_grad  # through the upsampled coarse depth
+    loss = sum(d.mean() for d in out.depths) + sum(
+        (p * h).mean() for p, h in zip(out.prob_volumes, out.hypotheses, strict=True)
+    )
+    loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing
+
+
+def test_volumes_are_dropped_without_autograd_and_results_unchanged(batch_factory):
+    model = CVPMVSNet(n_planes=8).eval()
+    batch = batch_factory(H=32, W=48)
+    with torch.no_grad():
+        lean = run(model, batch, n_levels=2)
+        full = run(model, batch, n_levels=2, keep_volumes=True)
+    assert lean.prob_volumes == [] and lean.hypotheses == []
+    assert len(full.prob_volumes) == 2
+    torch.testing.assert_close(lean.depth, full.depth)
+    torch.testing.assert_close(lean.confidence, full.confidence)
+
+
+@pytest.mark.parametrize("train", [False, True])
+@pytest.mark.parametrize("B", [1, 2])
+def test_fast_kernels_do_not_change_the_numbers(batch_factory, train, B):
+    """Channels-last, permuted spatial axes (B = 1 on CPU) and folded batch norm are speed-only."""
+    torch.manual_seed(0)
+    fast = CVPMVSNet(n_planes=8).train(train)
+    plain = CVPMVSNet(n_planes=8, fast_kernels=False).train(train)
+    plain.load_state_dict(fast.state_dict())
+    for m in (fast, plain):  # non-trivial batch-norm statistics for the eval-mode folding
+        for bn in m.modules():
+            if isinstance(bn, torch.nn.BatchNorm3d):
+                torch.manual_seed(1)
+                bn.running_mean.uniform_(-0.1, 0.1)
+                bn.running_var.uniform_(0.5, 2.0)
+    batch = batch_factory(B=B, H=48, W=64)
+    a, b = run(fast, batch, n_levels=2), run(plain, batch, n_levels=2)
+    for x, y in zip(a.depths + a.prob_volumes, b.depths + b.prob_volumes, strict=True):
+        torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
+
+
+def test_conv_autocast_runs_and_returns_the_input_dtype(batch_factory):
+    model = CVPMVSNet(n_planes=8, conv_autocast="bfloat16").eval()
+    with torch.no_grad():
+        out = run(model, batch_factory(H=32, W=32), n_levels=2)
+    assert out.depth.dtype == torch.float32 and torch.isfinite(out.depth).all()
+
+
+# ----------------------------------------------------------------------------- parts with known answers
+def test_variance_cost_default_and_reference_aliasing():
+    ref = torch.full((1, 1, 1, 1, 1), 2.0)
+    warped = [torch.full((1, 1, 2, 1, 1), 1.0), torch.full((1, 1, 2, 1, 1), 3.0)]
+    torch.testing.assert_close(variance_cost(ref, warped), torch.full((1, 1, 2, 1, 1), 2.0 / 3.0))
+    # Reference defect: the sum holds ref^2: mean = (4 + 1 + 3) / 3, mean of squares = (4 + 1 + 9) / 3.
+    compat = variance_cost(ref, iter(warped), reference_compat=True)
+    torch.testing.assert_close(compat, torch.full((1, 1, 2, 1, 1), 14 / 3 - (8 / 3) ** 2))
+    with pytest.raises(ValueError):
+        variance_cost(ref, [])
+
+
+def test_variance_cost_in_place_accumulation_is_autograd_safe():
+    torch.manual_seed(0)
+    ref = torch.randn(1, 2, 1, 3, 4, dtype=torch.float64, requires_grad=True)
+    ws = [torch.randn(1, 2, 3, 3, 4, dtype=torch.float64, requires_grad=True) for _ in range(3)]
+
+    def naive(r, *w):
+        stack = torch.stack([r.expand_as(w[0]), *w])
+        return stack.var(0, unbiased=False)
+
+    torch.testing.assert_close(variance_cost(ref, ws), naive(ref, *ws))
+    assert torch.autograd.gradcheck(lambda r, *w: variance_cost(r, list(w)), (ref, *ws))
+
+
+@pytest.mark.parametrize("piece_bytes", [1 << 30, 2 * 4 * 3 * 5 * 4, 2 * 4 * 5 * 4])  # all, 2 planes, 1 row
+@pytest.mark.parametrize("compat", [False, True])
+def test_variance_from_pieces_equals_the_whole(piece_bytes, compat):
+    torch.manual_seed(0)
+    ref = torch.randn(2, 4, 1, 3, 5)
+    ws = [torch.randn(2, 4, 6, 3, 5) for _ in range(3)]
+
+    def piece(i, d0, d1, r0, r1):
+        assert (d1 - d0) * (r1 - r0) * 2 * 4 * 5 * 4 <= max(piece_bytes, 2 * 4 * 5 * 4)
+        return ws[i - 1][:, :, d0:d1, r0:r1]
+
+    with torch.no_grad():
+        got = variance_cost_pieces(
+            ref, 3, 6, piece, reference_compat=compat, memory_format=torch.channels_last_3d, piece_bytes=piece_bytes
+        )
+    assert got.is_contiguous(memory_format=torch.channels_last_3d)
+    torch.testing.assert_close(got, variance_cost(ref, ws, reference_compat=compat))
+
+
+def test_inference_path_equals_the_autograd_path(batch_factory):
+    """Without autograd the cost volumes are built from small pieces; the numbers are the same."""
+    model = CVPMVSNet(n_planes=8).eval()
+    batch = batch_factory(H=48, W=64)
+    with torch.no_grad():
+        lean = run(model, batch, n_levels=2)
+    full = run(model, batch, n_levels=2)
+    torch.testing.assert_close(lean.depth, full.depth.detach(), rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(lean.confidence, full.confidence, rtol=1e-5, atol=1e-5)
+
+
+def test_photometric_confidence_known_values():
+    D = 8
+    one_hot = F.one_hot(torch.tensor([[[0, 5]]]), D).permute(0, 3, 1, 2).float()  # (1, D, 1, 2)
+    torch.testing.assert_close(photometric_confidence(one_hot), torch.ones(1, 1, 2))
+    uniform = torch.full((1, D, 1, 1), 1.0 / D)  # expected index 3.5 -> window 2..5
+    torch.testing.assert_close(photometric_confidence(uniform), torch.full((1, 1, 1), 0.5))
+    two = torch.zeros(1, D, 1, 1)
+    two[0, 0], two[0, 7] = 0.5, 0.5  # expected index 3.5: neither peak is in the window
+    torch.testing.assert_close(photometric_confidence(two), torch.zeros(1, 1, 1))
+
+
+def test_expected_depth():
+    prob = torch.tensor([0.25, 0.75]).view(1, 2, 1, 1)
+    torch.testing.assert_close(
+        expected_depth(prob, torch.tensor([2.0, 4.0]).view(1, 2, 1, 1)), torch.full((1, 1, 1), 3.5)
+    )
+
+
+def test_level_intrinsics_default_and_reference():
+    K = torch.tensor([[100.0, 0.0, 63.5], [0.0, 100.0, 47.5], [0.0, 0.0, 1.0]])
+    torch.testing.assert_close(level_intrinsics(K, 1), scale_intrinsics(K, 0.5, 0.5))
+    assert level_intrinsics(K, 1)[0, 2] == 31.5  # pixel centres: (63.5 + 0.5) / 2 - 0.5
+    assert level_intrinsics(K, 1, reference_compat=True)[0, 2] == 31.75  # the reference's K / 2
+
+
+def _render_plane(texture, K_ref, K_src, ref_T_src, z0):
+    """The view from a source camera of the plane z = z0 (reference frame) carrying ``texture`` (reference view)."""
+    H, W = texture.shape[-2:]
+    rays = unproject(torch.ones(1, H, W), K_src)  # (1, H, W, 3) source-frame rays with z = 1
+    R, t = ref_T_src[:3, :3], ref_T_src[:3, 3]
+    dirs = rays @ R.T  # in the reference frame; the source centre is t
+    pts = t + ((z0 - t[2]) / dirs[..., 2]).unsqueeze(-1) * dirs
+    uv = (pts @ K_ref.T)[..., :2] / pts[..., 2:]
+    return sample_source(texture, uv.unsqueeze(1))[:, :, 0]
+
+
+def test_variance_cost_is_lowest_at_the_true_plane_of_a_textured_scene(batch_factory):
+    """Warping + variance: views of a textured fronto-parallel plane at z0 agree only at the plane z0."""
+    H, W, z0 = 48, 64, 4.0
+    b = batch_factory(V=3, H=H, W=W)
+    g = torch.Generator().manual_seed(3)
+    texture = F.interpolate(torch.rand(1, 3, 12, 16, generator=g), size=(H, W), mode="bicubic", align_corners=False)
+    K, E = b["intrinsics"], b["extrinsics"]
+    src_T_ref = relative_pose(E[:, :1], E[:, 1:])
+    ref_T_src = relative_pose(E[:, 1:], E[:, :1])
+    views = [_render_plane(texture, K[0, 0], K[0, i], ref_T_src[0, i - 1], z0) for i in (1, 2)]
+    planes = torch.linspace(2.5, 5.5, 13).view(1, -1)
+    warped = [warp_by_homography(views[i], K[:, 0], K[:, i + 1], src_T_ref[:, i], planes) for i in range(2)]
+    cost = variance_cost(texture.unsqueeze(2), warped)[0].mean(0)[:, 12:-12, 12:-12].mean((-2, -1))  # (D,)
+    assert planes[0, cost.argmin()].item() == pytest.approx(z0)
+    assert cost.min() < 0.1 * cost.median()
+
+
+# ----------------------------------------------------------------------------- reference compatibility
+def test_reference_compat_uses_sample_zero_depth_range(batch_factory):
+    batch = batch_factory(B=2, H=32, W=32)
+    batch["depth_min"] = torch.tensor([2.0, 3.0])
+    batch["depth_max"] = torch.tensor([6.0, 9.0])
+    ours = run(CVPMVSNet(n_planes=8), batch, n_levels=1)
+    compat = run(CVPMVSNet(n_planes=8, reference_compat=True), batch, n_levels=1)
+    torch.testing.assert_close(ours.hypotheses[0][1, :, 0, 0], torch.linspace(3.0, 9.0, 8))
+    torch.testing.assert_close(compat.hypotheses[0][1, :, 0, 0], torch.linspace(2.0, 6.0, 8))
+
+
+def test_reference_compat_residual_interval_is_one_number_per_sample(batch_factory):
+    batch = batch_factory(B=2, H=32, W=48)
+    ours = run(CVPMVSNet(n_planes=8), batch, n_levels=2)
+    compat = run(CVPMVSNet(n_planes=8, reference_compat=True), batch, n_levels=2)
+    step_ours = ours.hypotheses[0][:, 1] - ours.hypotheses[0][:, 0]
+    step_compat = compat.hypotheses[0][:, 1] - compat.hypotheses[0][:, 0]
+    assert step_ours.flatten(1).std(1).min() > 0  # per pixel
+    torch.testing.assert_close(step_compat, step_compat[:, :1, :1].expand_as(step_compat))  # per sample
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu(batch_factory):
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8).eval()
+    batch = batch_factory(H=48, W=64)
+    with torch.no_grad():
+        cpu = run(model, batch, n_levels=2)
+        gpu = run(model.cuda(), {k: v.cuda() for k, v in batch.items()}, n_levels=2)
+    assert gpu.depth.device.type == "cuda"
+    torch.testing.assert_close(gpu.depth.cpu(), cpu.depth, rtol=1e-3, atol=1e-3)
+
+
+def test_small_batch_one_volumes_run_permuted_with_the_same_numbers():
+    """(1, 16, 4, 48, 64) would hit PyTorch's slow native Conv3d: it is run as (N, C, H, W, D) instead."""
+    from mvsself.models.cvp_mvsnet import CostRegularizer
+
+    torch.manual_seed(0)
+    fast, plain = CostRegularizer(), CostRegularizer(fast_kernels=False)
+    plain.load_state_dict(fast.state_dict())
+    x = torch.randn(1, 16, 4, 48, 64)
+    assert fast._use_permuted(x) and not plain._use_permuted(x)
+    assert not fast._use_permuted(x.expand(2, -1, -1, -1, -1))  # batch 2 always gets oneDNN
+    torch.testing.assert_close(fast(x), plain(x), rtol=1e-4, atol=1e-4)  # train mode
+    # Gradients in eval mode (train-mode batch norm at random init amplifies float32 rounding in
+    # both layouts alike: about 2 % of the largest input gradient against float64).
+    fast.eval(), plain.eval()
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    ya, yb = fast(xa), plain(xb)
+    torch.testing.assert_close(ya, yb, rtol=1e-4, atol=1e-4)
+    g = torch.randn_like(ya)
+    (ya * g).sum().backward()
+    (yb * g).sum().backward()
+    torch.testing.assert_close(xa.grad, xb.grad, rtol=1e-3, atol=1e-4)
+    torch.testing.assert_close(fast.conv2.conv.weight.grad, plain.conv2.conv.weight.grad, rtol=1e-3, atol=1e-3)
