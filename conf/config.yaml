@@ -5,6 +5,7 @@ defaults:
   - data: synthetic
   - model: cvp_mvsnet
   - loss: unsupervised
+  - optim: adam
   - pseudo: default
   - trainer: cpu
   - callbacks: default
@@ -19,3 +20,5 @@ task: pipeline
 seed: 1
 # A checkpoint to start from or evaluate (task=eval).
 ckpt: null
+# Depth-error thresholds (scene units) of the depth/within_<t> metrics.
+depth_thresholds: [2.0, 4.0, 8.0]

@@ -9,9 +9,10 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
-from conftest import ROOT
 from mvsself.tasks import TASKS, run_task
 from mvsself.tasks.stages import StageNotImplementedError
+
+from support import ROOT, generator_overrides
 
 CONF = ROOT / "conf"
 GROUPS = ["data", "model", "loss", "pseudo", "trainer", "callbacks", "logger", "paths", "experiment", "sweep", "hydra"]
@@ -93,7 +94,7 @@ def test_generate_needs_synthetic_data(tmp_path):
 
 
 def test_unbuilt_stages_fail_clearly_and_still_leave_metrics(tmp_path):
-    for task in ("train_unsup", "self_train", "pseudo", "eval", "summary"):
+    for task in ("self_train", "pseudo", "eval", "summary"):
         cfg = _compose([f"task={task}"])
         with pytest.raises(StageNotImplementedError, match=f"task={task}: .* not implemented yet"):
             run_task(cfg, run_dir=tmp_path / task)
@@ -107,3 +108,25 @@ def test_unknown_task(tmp_path):
     with pytest.raises(ValueError, match="unknown task 'dance'"):
         run_task(cfg, run_dir=tmp_path)
     assert set(TASKS) == {"generate", "train_unsup", "self_train", "pseudo", "eval", "pipeline", "summary"}
+
+
+def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    cfg = _compose(
+        [
+            "task=train_unsup",
+            f"data.root={root}",
+            *generator_overrides(generator),
+            "model.n_planes=16",
+            "trainer.max_steps=2",
+            "+trainer.limit_val_batches=2",
+            "callbacks.progress_bar.refresh_rate=0",
+        ]
+    )
+    metrics = run_task(cfg, run_dir=tmp_path)
+    for prefix in ("before/", ""):
+        assert 0 < metrics[f"{prefix}depth/abs_err"] < 1000
+        assert 0 <= metrics[f"{prefix}depth/within_8"] <= 1
+    assert metrics["data/scans_generated"] == 0  # the fixture's data was reused, not regenerated
+    assert (tmp_path / "checkpoints" / "unsup_final.ckpt").is_file()
+    assert (tmp_path / "checkpoints" / "unsup-last.ckpt").is_file()

@@ -1,7 +1,13 @@
 _target_: lightning.Trainer
 accelerator: cpu
 devices: 1
-max_epochs: 1
+# CPU-sized: 150 optimiser steps (batch 1, 160x128, 2 sources) take about 4 minutes on 2 cores
+# and already cut the held-out depth error of the built-in data ~10x. GPU presets train for epochs.
+max_steps: 150
+max_epochs: -1
+val_check_interval: 50
+# count val_check_interval across epochs (small datasets have fewer than 50 batches an epoch)
+check_val_every_n_epoch: null
 default_root_dir: ${paths.output_dir}
 log_every_n_steps: 10
 deterministic: false

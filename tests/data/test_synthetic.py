@@ -6,9 +6,10 @@ import re
 import numpy as np
 import pytest
 
-from conftest import tiny_generator
 from mvsself.data.synthetic import SyntheticWriter, generate_dataset
 from mvsself.data.synthetic import generator as generator_module
+
+from support import tiny_generator
 
 
 def mvsnet_read_cam(path):

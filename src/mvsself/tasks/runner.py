@@ -16,6 +16,7 @@ from mvsself.io import atomic_write
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
 from mvsself.tasks.stages import not_implemented
+from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +24,7 @@ Task = Callable[[DictConfig, Path, dict], None]
 
 TASKS: dict[str, Task] = {
     "generate": generate,
-    "train_unsup": not_implemented("train_unsup", "unsupervised initialisation", 4),
+    "train_unsup": train_unsup,
     "self_train": not_implemented("self_train", "iterative self-training", 5),
     "pseudo": not_implemented("pseudo", "a pseudo-label round", 5),
     "eval": not_implemented("eval", "evaluation", 6),

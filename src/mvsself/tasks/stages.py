@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
+import lightning as L
 from omegaconf import DictConfig
 
 from mvsself.data import MVSDataModule
@@ -24,6 +25,26 @@ def not_implemented(task: str, what: str, issue: int):
 
 def build_datamodule(cfg: DictConfig) -> MVSDataModule:
     return hydra.utils.instantiate(cfg.data, _convert_="all")
+
+
+def held_out_loader(datamodule: MVSDataModule):
+    """The validation split's loader when it has ground truth (for metrics only), else ``None``."""
+    if datamodule.depth_source["val"] != "gt" or not datamodule.scenes("val"):
+        return None
+    return datamodule.val_dataloader()
+
+
+def build_trainer(cfg: DictConfig, stage: str) -> L.Trainer:
+    """The configured Trainer with its callbacks and loggers; checkpoints and logs are named by stage."""
+    callbacks = []
+    for name, node in (cfg.get("callbacks") or {}).items():
+        callback = hydra.utils.instantiate(node)
+        if name == "model_checkpoint":
+            callback.filename = f"{stage}-{{epoch:02d}}-{{step}}"
+            callback.CHECKPOINT_NAME_LAST = f"{stage}-last"
+        callbacks.append(callback)
+    loggers = [hydra.utils.instantiate(node, version=stage) for node in (cfg.get("logger") or {}).values()]
+    return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
 
 def prepare_data(cfg: DictConfig, metrics: dict) -> MVSDataModule:

@@ -1,0 +1,77 @@
+"""Depth-map metrics against a label, as a torchmetrics ``Metric`` (sums, so correct under DDP).
+
+Over the labelled pixels (``mask``; label 0 = none): ``abs_err`` mean absolute error (scene
+units), ``rel_err`` mean absolute relative error, ``within_<t>`` fraction with error <= t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+from torchmetrics import Metric
+from tqdm import tqdm
+
+
+def threshold_name(threshold: float) -> str:
+    return f"within_{threshold:g}"
+
+
+class DepthMetrics(Metric):
+    full_state_update = False
+
+    def __init__(self, thresholds: Sequence[float] = (2.0, 4.0, 8.0), **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.thresholds = tuple(float(t) for t in thresholds)
+        self.add_state("abs_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("rel_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("within", default=torch.zeros(len(self.thresholds), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, depth: Tensor, label: Tensor, mask: Tensor | None = None) -> None:
+        """``depth``, ``label`` ``(B, H, W)``; ``mask`` defaults to ``label > 0``."""
+        mask = label > 0 if mask is None else mask & (label > 0)
+        error = (depth[mask] - label[mask]).abs().double()
+        self.abs_sum += error.sum()
+        self.rel_sum += (error / label[mask].double()).sum()
+        if self.thresholds:
+            self.within += torch.stack([(error <= t).sum() for t in self.thresholds]).double()
+        self.count += mask.sum()
+
+    def compute(self) -> dict[str, Tensor]:
+        n = self.count.clamp_min(1)
+        result = {"abs_err": self.abs_sum / n, "rel_err": self.rel_sum / n}
+        result.update({threshold_name(t): self.within[i] / n for i, t in enumerate(self.thresholds)})
+        return result
+
+
+@torch.no_grad()
+def evaluate_depth(
+    net,
+    loader,
+    thresholds: Sequence[float],
+    n_levels: int | None = None,
+    progress: bool = True,
+    desc: str = "depth eval",
+) -> dict[str, float]:
+    """Run ``net`` over ``loader`` (batches with ``depth``) -> ``{"depth/abs_err": ..., ...}``."""
+    was_training = net.training
+    net.eval()
+    device = next(net.parameters()).device
+    metric = DepthMetrics(thresholds).to(device)
+    for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
+        if "depth" not in batch:
+            raise ValueError("depth evaluation needs labelled samples (data.depth_source for this split is 'none')")
+        batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+        out = net(
+            batch["images"],
+            batch["intrinsics"],
+            batch["extrinsics"],
+            batch["depth_min"],
+            batch["depth_max"],
+            n_levels=n_levels,
+        )
+        metric.update(out.depth, batch["depth"], batch["depth_mask"])
+    net.train(was_training)
+    return {f"depth/{k}": float(v) for k, v in metric.compute().items()}

@@ -1,0 +1,63 @@
+"""What every training mode shares: forward on a batch, optimiser, validation depth metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import lightning as L
+from torch import Tensor, nn
+
+from mvsself.eval.depth_metrics import DepthMetrics
+
+
+class MVSModule(L.LightningModule):
+    """``net`` is the backbone; ``optimizer`` / ``scheduler`` are partial constructors (Hydra ``_partial_``)."""
+
+    def __init__(
+        self,
+        net: nn.Module,
+        optimizer: Callable,
+        scheduler: Callable | None = None,
+        depth_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
+    ) -> None:
+        super().__init__()
+        self.net = net
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.val_depth = DepthMetrics(depth_thresholds)
+
+    def forward(self, batch: dict, n_levels: int | None = None):
+        return self.net(
+            batch["images"],
+            batch["intrinsics"],
+            batch["extrinsics"],
+            batch["depth_min"],
+            batch["depth_max"],
+            n_levels=n_levels,
+        )
+
+    def log_terms(self, prefix: str, terms: dict[str, Tensor], batch_size: int) -> None:
+        self.log_dict(
+            {f"{prefix}/{k}": v.detach() for k, v in terms.items()},
+            batch_size=batch_size,
+            prog_bar=False,
+            on_step=True,
+            on_epoch=True,
+        )
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        if "depth" not in batch:  # no ground truth in this data: nothing to measure
+            return
+        out = self(batch)
+        self.val_depth.update(out.depth, batch["depth"], batch["depth_mask"])
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_depth.update_count:
+            self.log_dict({f"val/depth/{k}": v for k, v in self.val_depth.compute().items()}, prog_bar=True)
+        self.val_depth.reset()
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=self.net.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = {"scheduler": self.scheduler_factory(optimizer), "interval": "epoch"}
+        return {"optimizer": optimizer, "lr_scheduler": scheduler}

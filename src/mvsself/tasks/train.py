@@ -1,0 +1,46 @@
+"""task=train_unsup: unsupervised initialisation of the backbone on the configured data."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+from mvsself.eval import evaluate_depth
+from mvsself.models import extract_state_dict
+from mvsself.systems import UnsupervisedMVSModule
+from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data
+
+log = logging.getLogger(__name__)
+
+
+def build_net(cfg: DictConfig) -> torch.nn.Module:
+    net = hydra.utils.instantiate(cfg.model)
+    if cfg.ckpt:
+        net.load_state_dict(extract_state_dict(torch.load(cfg.ckpt, map_location="cpu", weights_only=True)))
+        log.info("starting from %s", cfg.ckpt)
+    return net
+
+
+def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    datamodule = prepare_data(cfg, metrics)
+    net = build_net(cfg)
+    held_out = held_out_loader(datamodule)
+    if held_out is not None:
+        before = evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, untrained")
+        metrics.update({f"before/{k}": v for k, v in before.items()})
+    module = UnsupervisedMVSModule(
+        net,
+        hydra.utils.instantiate(cfg.loss),
+        optimizer=hydra.utils.instantiate(cfg.optim.optimizer),
+        scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
+        depth_thresholds=cfg.depth_thresholds,
+    )
+    trainer = build_trainer(cfg, stage="unsup")
+    trainer.fit(module, datamodule=datamodule)
+    torch.save({"state_dict": net.state_dict(), "stage": "unsup"}, run_dir / "checkpoints" / "unsup_final.ckpt")
+    if held_out is not None:
+        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, trained"))
