@@ -130,3 +130,22 @@ def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path)
     assert metrics["data/scans_generated"] == 0  # the fixture's data was reused, not regenerated
     assert (tmp_path / "checkpoints" / "unsup_final.ckpt").is_file()
     assert (tmp_path / "checkpoints" / "unsup-last.ckpt").is_file()
+
+
+def test_pipeline_runs_the_built_stages_then_stops_clearly(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    cfg = _compose(
+        [
+            f"data.root={root}",
+            *generator_overrides(generator),
+            "model.n_planes=16",
+            "trainer.max_steps=1",
+            "+trainer.limit_val_batches=1",
+            "callbacks.progress_bar.refresh_rate=0",
+        ]
+    )
+    with pytest.raises(StageNotImplementedError, match="pseudo labels and self-training"):
+        run_task(cfg, run_dir=tmp_path)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["init/depth/abs_err"] > 0 and saved["init/before/depth/abs_err"] > 0
+    assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"]

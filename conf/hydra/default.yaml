@@ -3,10 +3,7 @@ run:
   dir: ${paths.root_dir}/outputs/${task}/${now:%Y-%m-%d_%H-%M-%S}
 sweep:
   dir: ${paths.root_dir}/outputs/multirun/${task}/${now:%Y-%m-%d_%H-%M-%S}
-  subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  # one folder a job, numbered; its overrides are in <job>/.hydra/overrides.yaml
+  subdir: ${hydra.job.num}
 job:
   chdir: false
-  config:
-    override_dirname:
-      kv_sep: "="
-      item_sep: ","
