@@ -1,7 +1,6 @@
 """The built-in synthetic data: layout, geometry and appearance checked with independent code."""
 
 import json
-import re
 
 import numpy as np
 import pytest
@@ -9,31 +8,7 @@ import pytest
 from mvsself.data.synthetic import SyntheticWriter, generate_dataset
 from mvsself.data.synthetic import generator as generator_module
 
-from support import tiny_generator
-
-
-def mvsnet_read_cam(path):
-    """MVSNet's reader, re-stated: fixed line numbers, whitespace-separated floats."""
-    lines = [line.rstrip() for line in open(path)]
-    extrinsic = np.array(" ".join(lines[1:5]).split(), dtype=np.float32).reshape(4, 4)
-    intrinsic = np.array(" ".join(lines[7:10]).split(), dtype=np.float32).reshape(3, 3)
-    depth_min, depth_interval = (float(x) for x in lines[11].split()[:2])
-    return extrinsic, intrinsic, depth_min, depth_interval
-
-
-def mvsnet_read_pairs(path):
-    with open(path) as f:
-        n = int(f.readline())
-        return {int(f.readline()): [int(x) for x in f.readline().split()[1::2]] for _ in range(n)}
-
-
-def mvsnet_read_pfm(path):
-    with open(path, "rb") as f:
-        assert f.readline().decode().rstrip() == "Pf"
-        width, height = map(int, re.match(r"^(\d+)\s(\d+)\s$", f.readline().decode()).groups())
-        scale = float(f.readline().decode().rstrip())
-        data = np.fromfile(f, ("<" if scale < 0 else ">") + "f")
-    return np.flipud(data.reshape(height, width))
+from support import mvsnet_read_cam, mvsnet_read_pairs, mvsnet_read_pfm, tiny_generator
 
 
 def _bilinear(depth, u, v):

@@ -1,5 +1,3 @@
-import re
-
 import numpy as np
 import pytest
 
@@ -21,22 +19,14 @@ from mvsself.io import (
     write_ply,
 )
 
-
-def _mvsnet_read_pfm(path):
-    """MVSNet's own reader, re-stated: header lines, then rows bottom-up."""
-    with open(path, "rb") as f:
-        assert f.readline().decode().rstrip() == "Pf"
-        width, height = map(int, re.match(r"^(\d+)\s(\d+)\s$", f.readline().decode()).groups())
-        scale = float(f.readline().decode().rstrip())
-        data = np.fromfile(f, ("<" if scale < 0 else ">") + "f")
-    return np.flipud(data.reshape(height, width))
+from support import mvsnet_read_pfm
 
 
 def test_pfm_round_trip_and_row_order(tmp_path):
     depth = np.arange(12, dtype=np.float32).reshape(3, 4)  # top row 0..3
     write_pfm(tmp_path / "d.pfm", depth)
     assert np.array_equal(read_pfm(tmp_path / "d.pfm"), depth)
-    assert np.array_equal(_mvsnet_read_pfm(tmp_path / "d.pfm"), depth)
+    assert np.array_equal(mvsnet_read_pfm(tmp_path / "d.pfm"), depth)
     raw = (tmp_path / "d.pfm").read_bytes()
     assert np.frombuffer(raw[-16:], "<f4").tolist() == [0, 1, 2, 3]  # the top row is stored last
     color = np.random.default_rng(0).random((5, 6, 3)).astype(np.float32)

@@ -13,6 +13,8 @@ from torch import Tensor
 from torchmetrics import Metric
 from tqdm import tqdm
 
+from mvsself.models.batch import forward_batch
+
 
 def threshold_name(threshold: float) -> str:
     return f"within_{threshold:g}"
@@ -64,14 +66,7 @@ def evaluate_depth(
         if "depth" not in batch:
             raise ValueError("depth evaluation needs labelled samples (data.depth_source for this split is 'none')")
         batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
-        out = net(
-            batch["images"],
-            batch["intrinsics"],
-            batch["extrinsics"],
-            batch["depth_min"],
-            batch["depth_max"],
-            n_levels=n_levels,
-        )
+        out = forward_batch(net, batch, n_levels)
         metric.update(out.depth, batch["depth"], batch["depth_mask"])
     net.train(was_training)
     return {f"depth/{k}": float(v) for k, v in metric.compute().items()}

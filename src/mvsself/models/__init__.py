@@ -1,5 +1,6 @@
 """Networks: CVP-MVSNet (the backbone) and loading of its checkpoints."""
 
+from mvsself.models.batch import forward_batch
 from mvsself.models.checkpoint import extract_state_dict, load_reference_checkpoint, strip_prefix
 from mvsself.models.cvp_mvsnet import (
     CVPMVSNet,
@@ -16,6 +17,7 @@ __all__ = [
     "CVPMVSNetOutput",
     "expected_depth",
     "extract_state_dict",
+    "forward_batch",
     "level_intrinsics",
     "load_reference_checkpoint",
     "photometric_confidence",

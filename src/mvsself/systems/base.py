@@ -8,6 +8,7 @@ import lightning as L
 from torch import Tensor, nn
 
 from mvsself.eval.depth_metrics import DepthMetrics
+from mvsself.models.batch import forward_batch
 
 
 class MVSModule(L.LightningModule):
@@ -26,14 +27,7 @@ class MVSModule(L.LightningModule):
         self.val_depth = DepthMetrics(depth_thresholds)
 
     def forward(self, batch: dict, n_levels: int | None = None):
-        return self.net(
-            batch["images"],
-            batch["intrinsics"],
-            batch["extrinsics"],
-            batch["depth_min"],
-            batch["depth_max"],
-            n_levels=n_levels,
-        )
+        return forward_batch(self.net, batch, n_levels)
 
     def log_terms(self, prefix: str, terms: dict[str, Tensor], batch_size: int) -> None:
         self.log_dict(
