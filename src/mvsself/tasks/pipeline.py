@@ -22,7 +22,7 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     try:
         train_unsup(cfg, run_dir, init)
     finally:
-        metrics.update({k if k.startswith("data/") else f"init/{k}": v for k, v in init.items()})
+        metrics.update({k if k.startswith(("data/", "time/")) else f"init/{k}": v for k, v in init.items()})
         metrics["time/init_s"] = time.perf_counter() - start
     raise StageNotImplementedError(
         "task=pipeline: the unsupervised initialisation is done (see init/... in metrics.json and "
