@@ -25,7 +25,8 @@ import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from mvsself.io import MVSFormatError, image_size, read_cam_file, read_pair_file
+from mvsself.data.transforms import resize_camera
+from mvsself.io import MVSFormatError, check_pair_views, image_size, read_cam_file, read_pair_file
 from mvsself.types import Camera, EvalGroundTruth, Scene, View
 
 SINGLE_LIGHT = -1
@@ -84,8 +85,6 @@ class TestLayout:
 
 def _sized_camera(camera: Camera, actual: tuple[int, int], intrinsics_size, cam_path: Path, image: Path) -> Camera:
     """Attach the image size ``K`` refers to, rescaling ``K`` when the file was written for another size."""
-    from mvsself.data.transforms import resize_camera
-
     if intrinsics_size is None or tuple(intrinsics_size) == actual:
         sized = replace(camera, image_size=actual)
     else:
@@ -112,7 +111,7 @@ def parse_dtu_training_scan(
     pair_path = layout.path(root, "pairs", scene)
     pairs = read_pair_file(pair_path)
     cameras = {v: read_cam_file(layout.path(root, "cams", scene, v)) for v in sorted(pairs)}
-    pairs = read_pair_file(pair_path, known_views=cameras)
+    check_pair_views(pair_path, pairs, cameras)
     first_image = layout.path(root, "image", scene, min(cameras), lights[0])
     if not first_image.is_file():
         raise MVSFormatError(
@@ -166,7 +165,7 @@ def parse_test_layout_scene(
         camera = _sized_camera(read_cam_file(cam_path), image_size(image), intrinsics_size, cam_path, image)
         depth, mask = layout.path(root, "depth", scene, v), layout.path(root, "mask", scene, v)
         views[v] = View(v, camera, {SINGLE_LIGHT: image}, {}, _existing(depth), _existing(mask))
-    pairs = read_pair_file(pair_path, known_views=views)
+    check_pair_views(pair_path, pairs, views)
     return Scene(scene, views, pairs)
 
 

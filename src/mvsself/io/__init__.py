@@ -5,7 +5,7 @@ from mvsself.io.cameras import read_cam_file, write_cam_file
 from mvsself.io.dtu_gt import ObsMask, read_obs_mask, read_plane, write_obs_mask, write_plane
 from mvsself.io.errors import MVSFormatError
 from mvsself.io.images import image_size, read_image, read_mask, write_image
-from mvsself.io.pairs import Pairs, read_pair_file, write_pair_file
+from mvsself.io.pairs import Pairs, check_pair_views, read_pair_file, write_pair_file
 from mvsself.io.pfm import read_pfm, write_pfm
 from mvsself.io.ply import PointCloud, read_ply, write_ply
 
@@ -16,6 +16,7 @@ __all__ = [
     "PointCloud",
     "atomic_path",
     "atomic_write",
+    "check_pair_views",
     "image_size",
     "read_cam_file",
     "read_image",

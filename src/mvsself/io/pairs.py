@@ -70,12 +70,17 @@ def read_pair_file(path: str | Path, known_views: Collection[int] | None = None)
     if len(lines) > 1 + 2 * n_views:
         raise MVSFormatError(path, f"declares {n_views} views but has more lines", lines[1 + 2 * n_views][0])
     if known_views is not None:
-        known = set(known_views)
-        for ref, sources in pairs.items():
-            missing = [v for v in [ref, *(s for s, _ in sources)] if v not in known]
-            if missing:
-                raise MVSFormatError(path, f"view {ref}'s entry names views without camera or image: {missing}")
+        check_pair_views(path, pairs, known_views)
     return pairs
+
+
+def check_pair_views(path: str | Path, pairs: Pairs, known_views: Collection[int]) -> None:
+    """Every view the pairs name (read from ``path``) must be one of ``known_views``."""
+    known = set(known_views)
+    for ref, sources in pairs.items():
+        missing = [v for v in [ref, *(s for s, _ in sources)] if v not in known]
+        if missing:
+            raise MVSFormatError(path, f"view {ref}'s entry names views without camera or image: {missing}")
 
 
 def write_pair_file(path: str | Path, pairs: Pairs) -> None:
