@@ -7,6 +7,7 @@ defaults:
   - loss: unsupervised
   - optim: adam
   - pseudo: default
+  - eval: default
   - trainer: cpu
   - callbacks: default
   - logger: csv

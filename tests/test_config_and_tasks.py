@@ -15,7 +15,7 @@ from mvsself.tasks.stages import StageNotImplementedError
 from support import ROOT, generator_overrides
 
 CONF = ROOT / "conf"
-GROUPS = ["data", "model", "loss", "pseudo", "trainer", "callbacks", "logger", "paths", "experiment", "sweep", "hydra"]
+GROUPS = ["data", "model", "loss", "optim", "pseudo", "eval", "trainer", "callbacks", "logger", "paths", "experiment", "sweep", "hydra"]
 
 
 def _compose(overrides=()):
@@ -94,7 +94,7 @@ def test_generate_needs_synthetic_data(tmp_path):
 
 
 def test_unbuilt_stages_fail_clearly_and_still_leave_metrics(tmp_path):
-    for task in ("self_train", "pseudo", "eval", "summary"):
+    for task in ("eval", "summary"):
         cfg = _compose([f"task={task}"])
         with pytest.raises(StageNotImplementedError, match=f"task={task}: .* not implemented yet"):
             run_task(cfg, run_dir=tmp_path / task)
@@ -107,7 +107,7 @@ def test_unknown_task(tmp_path):
         cfg.task = "dance"
     with pytest.raises(ValueError, match="unknown task 'dance'"):
         run_task(cfg, run_dir=tmp_path)
-    assert set(TASKS) == {"generate", "train_unsup", "self_train", "pseudo", "eval", "pipeline", "summary"}
+    assert set(TASKS) == {"generate", "train_unsup", "train_sup", "self_train", "pseudo", "eval", "pipeline", "summary"}
 
 
 def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path):
@@ -132,20 +132,72 @@ def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path)
     assert (tmp_path / "checkpoints" / "unsup-last.ckpt").is_file()
 
 
-def test_pipeline_runs_the_built_stages_then_stops_clearly(tiny_synthetic, tmp_path):
+TINY_PIPELINE = [
+    "model.n_planes=16",
+    "trainer.max_steps=1",
+    "+trainer.limit_val_batches=1",
+    "callbacks.progress_bar.refresh_rate=0",
+    "pseudo.batches_per_epoch=1",
+    "pseudo.callback.labeler.surface.depth=6",
+    "pseudo.callback.progress=false",
+]
+
+
+def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic, tmp_path):
     root, generator = tiny_synthetic
-    cfg = _compose(
-        [
-            f"data.root={root}",
-            *generator_overrides(generator),
-            "model.n_planes=16",
-            "trainer.max_steps=1",
-            "+trainer.limit_val_batches=1",
-            "callbacks.progress_bar.refresh_rate=0",
-        ]
-    )
-    with pytest.raises(StageNotImplementedError, match="pseudo labels and self-training"):
-        run_task(cfg, run_dir=tmp_path)
+    cfg = _compose([f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE])
+    metrics = run_task(cfg, run_dir=tmp_path)
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert saved["init/depth/abs_err"] > 0 and saved["init/before/depth/abs_err"] > 0
-    assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"]
+    for stage in ("init", "iter1", "iter2"):
+        assert saved[f"{stage}/depth/abs_err"] > 0, stage
+        assert f"{stage}/pcd/overall" in saved and f"{stage}/pcd/fscore" in saved
+        assert (tmp_path / "eval" / stage / "scan2.ply").is_file()
+    assert saved["init/before/depth/abs_err"] > 0
+    for k in (1, 2):
+        assert 0 <= saved[f"pseudo/iter{k}/coverage"] <= 1
+        assert f"pseudo/iter{k}/time/infer_s" in saved
+    assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"] + saved["time/eval_s"]
+    report = (tmp_path / "report.md").read_text()
+    assert "| iter2 |" in report and "Pseudo labels per round" in report
+    # a rerun into the same folder trains nothing again and evaluates the same models
+    again = run_task(cfg, run_dir=tmp_path)
+    assert again["iter2/depth/abs_err"] == pytest.approx(metrics["iter2/depth/abs_err"], rel=1e-4)
+    assert "init/before/depth/abs_err" not in again
+    assert again["time/self_train_s"] < metrics["time/self_train_s"]
+
+
+def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
+    import torch
+
+    from mvsself.models import CVPMVSNet
+
+    root, generator = tiny_synthetic
+    ckpt = tmp_path / "net.ckpt"
+    torch.manual_seed(0)
+    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
+    sweep_dir = tmp_path / "sweep"
+    args = [
+        "-m",
+        "task=pseudo",
+        f"ckpt={ckpt}",
+        f"data.root={root}",
+        *generator_overrides(generator),
+        "model.n_planes=16",
+        "pseudo.callback.labeler.surface.depth=6",
+        "pseudo.callback.progress=false",
+        "pseudo.r_max=5,50",
+        "pseudo.n_min=0,2",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    subprocess.run([sys.executable, str(ROOT / "run.py"), *args], check=True, capture_output=True, text=True)
+    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    assert len(jobs) == 4
+    seen = {}
+    for job in jobs:
+        cfg = OmegaConf.load(job / "config.yaml")
+        metrics = json.loads((job / "metrics.json").read_text())
+        seen[(cfg.pseudo.r_max, cfg.pseudo.n_min)] = metrics["pseudo/iter1/kept_fraction"]
+    assert set(seen) == {(5.0, 0), (5.0, 2), (50.0, 0), (50.0, 2)}
+    # a looser filter keeps more: larger r_max, smaller n_min
+    assert seen[(50.0, 0)] >= seen[(5.0, 0)] >= seen[(5.0, 2)]
+    assert seen[(50.0, 0)] >= seen[(50.0, 2)]

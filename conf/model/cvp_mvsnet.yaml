@@ -21,5 +21,7 @@ reference_compat: false
 pad_mode: replicate
 # Speed-only execution choices (channels-last, CPU layout fix, folded batch norm in eval).
 fast_kernels: true
-# null, or a dtype name (bfloat16) to autocast the convolutions: faster on CPUs with AMX/AVX-512-BF16.
-conv_autocast: null
+# Autocast the convolutions: null (fp32, the code's default), a dtype name (bfloat16), or auto:
+# bfloat16 on CPUs with native bf16 units (AMX / AVX512-BF16: ~1.8x faster training, ~3x faster
+# inference, the same accuracy on the built-in data: held-out 6.24 vs 6.30 mm), fp32 elsewhere (GPUs).
+conv_autocast: auto

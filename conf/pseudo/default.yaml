@@ -1,3 +1,60 @@
-# Pseudo-label rounds of the self-training (paper Algorithm 1); the stages (HRR, filtering,
-# fusion, Poisson, rendering) arrive with issue 5, which task=pseudo and task=self_train will run.
+# Pseudo labels and iterative self-training (paper Algorithm 1). Sweep the filter from the
+# command line: `python run.py -m pseudo.r_max=1,2 pseudo.n_min=1,2`.
+# Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 rounds: 2
+epochs_per_round: 1
+batches_per_epoch: 100
+# continue: each round trains on from the previous weights; restart: from the starting weights.
+weights: continue
+# Learning rate of the self-training (null: optim's). Fine-tuning short CPU rounds at 1e-3 made the
+# held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
+lr: 2.5e-4
+# Filtering: keep a depth seen consistently (re-projection error <= r_max, scene units) by more
+# than n_min neighbour views (null filter below = filtering off).
+r_max: 2.0
+n_min: 2
+
+callback:
+  _target_: mvsself.callbacks.PseudoLabelCallback
+  root: ${paths.output_dir}/pseudo
+  checkpoint_dir: ${paths.output_dir}/checkpoints
+  rounds: ${pseudo.rounds}
+  epochs_per_round: ${pseudo.epochs_per_round}
+  weights: ${pseudo.weights}
+  progress: true
+  labeler:
+    _target_: mvsself.pseudo.PseudoLabeler
+    label_thresholds: ${depth_thresholds}
+    # HRR: the high-resolution images with more levels (n_levels null = training levels +
+    # log2 of the size ratio). LRI ablation: image_set=train.
+    inference:
+      _target_: mvsself.pseudo.Inference
+      image_set: hr
+      image_size: null
+      n_levels: null
+      n_src_views: 2
+      light: null
+      # bf16 convolutions where the CPU has native bf16 (3x faster HRR); off: fp32, null: the model's
+      autocast: auto
+    filter:
+      _target_: mvsself.recon.ConsistencyFilter
+      r_max: ${pseudo.r_max}
+      n_min: ${pseudo.n_min}
+      relative: false
+      n_neighbors: 10
+      min_confidence: null
+    fusion:
+      _target_: mvsself.pseudo.Fusion
+      knn: 20
+      voxel_size: null
+    # MLF: Screened Poisson on the fused points, rendered into every view (null = labels are
+    # the filtered depths themselves).
+    surface:
+      _target_: mvsself.recon.PoissonSurface
+      depth: 8   # octree depth; the reference used 11-12 on DTU (see the dtu presets)
+      density_quantile: 0.05
+      scale: 1.1
+      point_weight: 4.0
+      samples_per_node: 1.5
+      linear_fit: false
+      min_points: 100

@@ -16,11 +16,16 @@ def _normalise(value):
     return list(value) if isinstance(value, tuple | list) else value
 
 
+# The one deliberate difference: the code's default is exact fp32; the config runs bf16 convolutions
+# where the CPU has native bf16 units (speed only; the same accuracy, measured in the model's config).
+CONFIG_CHOICES = {"conv_autocast": "auto"}
+
+
 def test_config_lists_every_constructor_argument_with_the_code_default():
     cfg = OmegaConf.to_container(OmegaConf.load(CONFIG), resolve=True)
     assert cfg.pop("_target_") == "mvsself.models.CVPMVSNet"
     params = inspect.signature(CVPMVSNet.__init__).parameters
-    defaults = {name: p.default for name, p in params.items() if name != "self"}
+    defaults = {name: p.default for name, p in params.items() if name != "self"} | CONFIG_CHOICES
     assert set(cfg) == set(defaults)  # nothing hidden in code, nothing ignored in the file
     assert {k: _normalise(v) for k, v in cfg.items()} == {k: _normalise(v) for k, v in defaults.items()}
 

@@ -5,7 +5,7 @@ scenes are parsed; samples come from one :class:`~mvsself.data.dataset.MVSDatase
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import lightning as L
@@ -15,6 +15,7 @@ from mvsself.data.dataset import DepthSource, ImageSet, MVSDataset
 from mvsself.data.layouts import (
     DTUTrainingLayout,
     TestLayout,
+    dtu_eval_ground_truth,
     parse_dtu_training_scan,
     parse_test_layout_scene,
     read_scan_list,
@@ -93,6 +94,19 @@ class MVSDataModule(L.LightningDataModule):
         kwargs.update(overrides)
         return MVSDataset(self.scenes(split), **kwargs)
 
+    def training_size(self) -> tuple[int, int] | None:
+        """(width, height) the network trains at: ``image_size``, else the training scenes' own."""
+        if self.image_size is not None:
+            return self.image_size
+        scenes = self.scenes("train")
+        return next(iter(scenes[0].views.values())).camera.image_size if scenes else None
+
+    def use_pseudo_labels(self, folder: str | Path) -> None:
+        """Train on the pseudo labels in ``folder`` from the next training dataloader on."""
+        self.pseudo_dir = str(folder)
+        self.depth_source["train"] = "pseudo"
+        self._datasets.pop("train", None)
+
     def setup(self, stage: str | None = None) -> None:
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
         for split in wanted.get(stage, SPLITS):
@@ -121,7 +135,11 @@ class MVSDataModule(L.LightningDataModule):
 
 class DTUDataModule(MVSDataModule):
     """MVSNet's preprocessed DTU training set (all splits), optionally with test scans
-    read from a test-layout folder ``test_root`` (MVSNet's DTU test set)."""
+    read from a test-layout folder ``test_root`` (MVSNet's DTU test set).
+
+    Point-cloud ground truth (``Points/stl``, ``ObsMask``) is looked up under ``eval_root``
+    (default ``root``) with the training layout's patterns, for test-layout scans too.
+    """
 
     all_lights = tuple(range(7))
 
@@ -132,10 +150,12 @@ class DTUDataModule(MVSDataModule):
         layout: dict | None = None,
         test_root: str | None = None,
         test_layout: dict | None = None,
+        eval_root: str | None = None,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
         self.root = Path(root)
+        self.eval_root = Path(eval_root) if eval_root else self.root
         self.scan_specs = dict(scans)
         self.layout = _layout(DTUTrainingLayout, layout)
         self.test_root = Path(test_root) if test_root else None
@@ -147,7 +167,10 @@ class DTUDataModule(MVSDataModule):
             names = read_scan_list(self.scan_specs[split])
             if split == "test" and self.test_root is not None:
                 self._scenes[split] = [
-                    parse_test_layout_scene(self.test_root, name, self.test_layout, self.intrinsics_size)
+                    replace(
+                        parse_test_layout_scene(self.test_root, name, self.test_layout, self.intrinsics_size),
+                        eval_gt=dtu_eval_ground_truth(self.eval_root, name, self.layout),
+                    )
                     for name in names
                 ]
             else:

@@ -130,8 +130,14 @@ def parse_dtu_training_scan(
         depth = layout.path(root, "depth", scene, v)
         camera = _sized_camera(camera, actual, intrinsics_size, layout.path(root, "cams", scene, v), images[lights[0]])
         views[v] = View(v, camera, images, hr_images, _existing(depth))
-    eval_gt = EvalGroundTruth(*(_existing(layout.path(root, f, scene)) for f in ("points", "obs_mask", "plane")))
-    return Scene(scene, views, pairs, eval_gt)
+    return Scene(scene, views, pairs, dtu_eval_ground_truth(root, scene, layout))
+
+
+def dtu_eval_ground_truth(
+    root: str | Path, scene: str, layout: DTUTrainingLayout = DTUTrainingLayout()
+) -> EvalGroundTruth:
+    """The scan's DTU point-cloud ground truth files under ``root`` (each ``None`` when absent)."""
+    return EvalGroundTruth(*(_existing(layout.path(Path(root), f, scene)) for f in ("points", "obs_mask", "plane")))
 
 
 def _existing(path: Path) -> Path | None:

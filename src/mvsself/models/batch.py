@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from torch import nn
+import contextlib
+from collections.abc import Iterator
+
+import torch
+from torch import Tensor, nn
 
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 
@@ -17,3 +21,27 @@ def forward_batch(net: nn.Module, batch: dict, n_levels: int | None = None) -> C
         batch["depth_max"],
         n_levels=n_levels,
     )
+
+
+@contextlib.contextmanager
+def inference_mode(net: nn.Module, autocast: str | None = None) -> Iterator[None]:
+    """``net`` in eval mode without autograd inside the block, with ``conv_autocast=autocast``
+    (``None``: its own setting; ``"off"``: fp32); the previous state comes back afterwards."""
+    was_training, previous = net.training, getattr(net, "conv_autocast", None)
+    net.eval()
+    if autocast is not None and hasattr(net, "conv_autocast"):
+        net.conv_autocast = None if autocast == "off" else autocast
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        net.train(was_training)
+        if hasattr(net, "conv_autocast"):
+            net.conv_autocast = previous
+
+
+def predict_sample(net: nn.Module, sample: dict, n_levels: int | None = None) -> CVPMVSNetOutput:
+    """The network on one :class:`~mvsself.types.MVSSample` (no batch dimension), on the network's device."""
+    device = next(net.parameters()).device
+    batch = {k: v.unsqueeze(0).to(device) if isinstance(v, Tensor) else [v] for k, v in sample.items()}
+    return forward_batch(net, batch, n_levels)

@@ -98,6 +98,17 @@ REFERENCE_REGULARIZER_CHANNELS = (16, 32, 64)
 _FEATURE_CHUNK_PIXELS = 1 << 22  # without autograd, the 2D CNN sees at most this many pixels per call
 
 
+def native_bf16_autocast(device: torch.device) -> str | None:
+    """``"bfloat16"`` where the CPU computes it natively (AMX / AVX512-BF16), else ``None`` (emulated bf16 is slow)."""
+    if device.type != "cpu":
+        return None
+    native = (
+        getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+        or getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)()
+    )
+    return "bfloat16" if native else None
+
+
 @dataclass
 class CVPMVSNetOutput:
     """What :meth:`CVPMVSNet.forward` returns. Every list is ordered by level, level 0 (input resolution) first.
@@ -444,7 +455,8 @@ class CVPMVSNet(nn.Module):
             into the convolutions in eval mode. Equal up to float rounding; ``False`` runs plain
             NCHW modules like the reference.
         conv_autocast: ``None`` or a dtype name (``"bfloat16"``, ``"float16"``) for autocast of the
-            convolutions (speed; changes the numerics slightly).
+            convolutions (speed; changes the numerics slightly); ``"auto"``: bfloat16 on CPUs with
+            native bfloat16 units (AMX or AVX512-BF16, about 3x faster inference), else off.
     """
 
     def __init__(
@@ -467,8 +479,9 @@ class CVPMVSNet(nn.Module):
         for name, value in (("n_planes", n_planes), ("n_residual", n_residual)):
             if value < 2 or value % 2:
                 raise ValueError(f"{name} must be even and >= 2 (the U-Net halves the depth axis), got {value}")
-        if conv_autocast is not None and not isinstance(getattr(torch, str(conv_autocast), None), torch.dtype):
-            raise ValueError(f"conv_autocast must be None or a torch dtype name, got {conv_autocast!r}")
+        dtype = getattr(torch, str(conv_autocast), None)
+        if conv_autocast not in (None, "auto") and not isinstance(dtype, torch.dtype):
+            raise ValueError(f"conv_autocast must be None, 'auto' or a torch dtype name, got {conv_autocast!r}")
         # Registration order = the reference state-dict order.
         self.featurePyramid = FeatureNet(feature_channels)
         self.cost_reg_refine = CostRegularizer(self.featurePyramid.out_channels, regularizer_channels, fast_kernels)
@@ -492,9 +505,10 @@ class CVPMVSNet(nn.Module):
 
     # ------------------------------------------------------------------ helpers
     def _autocast(self, device: torch.device):
-        if self.conv_autocast is None:
+        name = native_bf16_autocast(device) if self.conv_autocast == "auto" else self.conv_autocast
+        if name is None:
             return contextlib.nullcontext()
-        return torch.autocast(device_type=device.type, dtype=getattr(torch, self.conv_autocast))
+        return torch.autocast(device_type=device.type, dtype=getattr(torch, name))
 
     def _features(self, images: Tensor) -> list[Tensor]:
         """Features of one level: images ``(B, V, 3, h, w)`` -> ``V`` tensors ``(B, C, h, w)``.

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+
+from mvsself.io import MVSFormatError, atomic_path
 
 
 @dataclass
@@ -51,3 +54,24 @@ def primitive(kind: str, size: tuple[float, float, float], resolution: int = 48)
     else:
         raise ValueError(f"unknown primitive {kind!r}; expected box, sphere, cylinder, cone or torus")
     return _from_legacy(mesh)
+
+
+def write_mesh(path, mesh: Mesh) -> None:
+    """A binary PLY triangle mesh, written atomically."""
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.triangles)
+    )
+    with atomic_path(path) as tmp:
+        if not o3d.io.write_triangle_mesh(str(tmp), legacy, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the mesh")
+
+
+def read_mesh(path) -> Mesh:
+    path = Path(path)
+    if not path.is_file():
+        raise MVSFormatError(path, "file does not exist")
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        legacy = o3d.io.read_triangle_mesh(str(path))
+    if len(legacy.triangles) == 0:
+        raise MVSFormatError(path, "not a triangle mesh, or a mesh without triangles")
+    return _from_legacy(legacy)

@@ -68,6 +68,20 @@ class RaycastScene:
         unit_dirs = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
         return Hits(np.where(hit, t_hit, 0.0), geometry_ids, normals, points, unit_dirs)
 
+    def render_depth(
+        self,
+        K: np.ndarray,
+        cam_T_world: np.ndarray,
+        width: int,
+        height: int,
+        depth_range: tuple[float, float] | None = None,
+    ) -> np.ndarray:
+        """z-depth ``(H, W)``; 0 where no surface is hit or the hit lies outside ``depth_range``."""
+        depth = self.cast(K, cam_T_world, width, height).depth
+        if depth_range is not None:
+            depth[(depth < depth_range[0]) | (depth > depth_range[1])] = 0.0
+        return depth
+
     def occluded(self, origins: np.ndarray, directions: np.ndarray, t_far: float = np.inf) -> np.ndarray:
         """(N,) bool: does anything lie on the segment ``origin + t * direction``, ``0 < t < t_far``?"""
         rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
@@ -83,7 +97,4 @@ def render_depth(
     depth_range: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """z-depth ``(H, W)`` of ``mesh`` seen by the camera; 0 where there is no surface or it is out of range."""
-    depth = RaycastScene([mesh]).cast(K, cam_T_world, width, height).depth
-    if depth_range is not None:
-        depth[(depth < depth_range[0]) | (depth > depth_range[1])] = 0.0
-    return depth
+    return RaycastScene([mesh]).render_depth(K, cam_T_world, width, height, depth_range)

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from mvsself.io import atomic_write
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
+from mvsself.tasks.self_train import pseudo, self_train, train_sup
 from mvsself.tasks.stages import not_implemented
 from mvsself.tasks.train import train_unsup
 
@@ -25,8 +26,9 @@ Task = Callable[[DictConfig, Path, dict], None]
 TASKS: dict[str, Task] = {
     "generate": generate,
     "train_unsup": train_unsup,
-    "self_train": not_implemented("self_train", "iterative self-training", 5),
-    "pseudo": not_implemented("pseudo", "a pseudo-label round", 5),
+    "train_sup": train_sup,
+    "self_train": self_train,
+    "pseudo": pseudo,
     "eval": not_implemented("eval", "evaluation", 6),
     "summary": not_implemented("summary", "the multirun summary", 7),
     "pipeline": pipeline,

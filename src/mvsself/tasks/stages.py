@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import hydra
@@ -34,9 +35,12 @@ def held_out_loader(datamodule: MVSDataModule):
     return datamodule.val_dataloader()
 
 
-def build_trainer(cfg: DictConfig, stage: str) -> L.Trainer:
-    """The configured Trainer with its callbacks and loggers; checkpoints and logs are named by stage."""
-    callbacks = []
+def build_trainer(cfg: DictConfig, stage: str, extra_callbacks: Sequence = (), **overrides) -> L.Trainer:
+    """The configured Trainer with its callbacks and loggers; checkpoints and logs are named by stage.
+
+    ``overrides`` replace trainer settings for this stage (self-training counts epochs, not steps).
+    """
+    callbacks = list(extra_callbacks)
     for name, node in (cfg.get("callbacks") or {}).items():
         callback = hydra.utils.instantiate(node)
         if name == "model_checkpoint":
@@ -44,7 +48,7 @@ def build_trainer(cfg: DictConfig, stage: str) -> L.Trainer:
             callback.CHECKPOINT_NAME_LAST = f"{stage}-last"
         callbacks.append(callback)
     loggers = [hydra.utils.instantiate(node, version=stage) for node in (cfg.get("logger") or {}).values()]
-    return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False, **overrides)
 
 
 def prepare_data(cfg: DictConfig, metrics: dict) -> MVSDataModule:

@@ -25,7 +25,7 @@ def build_net(cfg: DictConfig) -> torch.nn.Module:
     return net
 
 
-def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
     datamodule = prepare_data(cfg, metrics)
     net = build_net(cfg)
     held_out = held_out_loader(datamodule)
@@ -42,5 +42,5 @@ def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     trainer = build_trainer(cfg, stage="unsup")
     trainer.fit(module, datamodule=datamodule)
     torch.save({"state_dict": net.state_dict(), "stage": "unsup"}, run_dir / "checkpoints" / "unsup_final.ckpt")
-    if held_out is not None:
+    if held_out is not None and evaluate_after:
         metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, trained"))

@@ -1,0 +1,122 @@
+"""PseudoLabelCallback: Algorithm 1's outer loop inside one ``Trainer.fit``.
+
+An outer iteration is ``epochs_per_round`` epochs. Before the first one the callback makes
+round 1's labels with the weights training starts from (the unsupervised model); at the end
+of iteration ``k`` it saves ``checkpoints/iter{k}.ckpt`` and, while ``k < rounds``, makes
+round ``k + 1``'s labels with the current weights and points the training data at them (the
+trainer reloads its dataloaders every epoch). ``weights="restart"`` returns to the starting
+weights and a fresh optimiser state after each new round instead of continuing.
+
+Its bookkeeping (rounds made, iterations trained, label folders) is part of Lightning
+checkpoints; before it makes a round it saves the resume checkpoint, and a round resumes from
+its stage manifests, so a run killed anywhere continues without redoing finished work.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from mvsself.pseudo.labeler import PseudoLabeler
+
+log = logging.getLogger(__name__)
+
+
+class PseudoLabelCallback(Callback):
+    def __init__(
+        self,
+        labeler: PseudoLabeler,
+        root: str,
+        rounds: int = 2,
+        epochs_per_round: int = 1,
+        weights: str = "continue",
+        checkpoint_dir: str | None = None,
+        resume_name: str = "self-last.ckpt",
+        progress: bool = True,
+    ) -> None:
+        if rounds < 1 or epochs_per_round < 1:
+            raise ValueError(f"rounds and epochs_per_round must be >= 1, got {rounds} and {epochs_per_round}")
+        if weights not in ("continue", "restart"):
+            raise ValueError(f"weights must be 'continue' or 'restart', got {weights!r}")
+        self.labeler, self.root = labeler, Path(root)
+        self.rounds, self.epochs_per_round, self.weights = rounds, epochs_per_round, weights
+        self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
+        self.resume_name = resume_name
+        self.progress = progress
+        self.rounds_made = 0
+        self.iterations_done = 0
+        self.labels: dict[int, str] = {}
+        self.metrics: dict[str, float] = {}
+        self._initial_state: dict | None = None
+
+    @property
+    def max_epochs(self) -> int:
+        return self.rounds * self.epochs_per_round
+
+    def round_dir(self, k: int) -> Path:
+        return self.root / f"round{k}"
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.weights == "restart" and self._initial_state is None:
+            self._initial_state = copy.deepcopy(pl_module.net.state_dict())
+        # a fresh start, or a run killed while it made the next round (see on_train_epoch_end)
+        if self.rounds_made == self.iterations_done < self.rounds:
+            self._next_round(trainer, pl_module)
+        trainer.datamodule.use_pseudo_labels(self.labels[self.rounds_made])
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if (trainer.current_epoch + 1) % self.epochs_per_round:
+            return
+        k = (trainer.current_epoch + 1) // self.epochs_per_round
+        if k <= self.iterations_done:
+            return
+        self.iterations_done = k
+        if self.checkpoint_dir is not None:
+            self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+            torch.save({"state_dict": pl_module.net.state_dict(), "stage": f"iter{k}"}, self.iteration_checkpoint(k))
+            # with this iteration counted: a kill while the next round is made resumes from here
+            trainer.save_checkpoint(self.checkpoint_dir / self.resume_name)
+        if k < self.rounds:
+            self._next_round(trainer, pl_module)
+            trainer.datamodule.use_pseudo_labels(self.labels[self.rounds_made])
+
+    def iteration_checkpoint(self, k: int) -> Path:
+        return self.checkpoint_dir / f"iter{k}.ckpt"
+
+    def _next_round(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._make_round(self.rounds_made + 1, trainer, pl_module)
+        if self.weights == "restart" and self.rounds_made > 1:
+            pl_module.net.load_state_dict(self._initial_state)
+            for optimizer in trainer.optimizers:
+                optimizer.state.clear()
+
+    def _make_round(self, k: int, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        previous = Path(self.labels[k - 1]) if k - 1 in self.labels else None
+        log.info("pseudo labels: round %d of %d into %s", k, self.rounds, self.round_dir(k))
+        result = self.labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
+        self.labels[k] = str(result.labels_dir)
+        self.rounds_made = k
+        self.metrics.update({f"pseudo/iter{k}/{name}": value for name, value in result.metrics.items()})
+        shown = {n: round(v, 4) for n, v in result.metrics.items() if not n.startswith("time/")}
+        log.info("pseudo labels: round %d done %s", k, shown)
+
+    def state_dict(self) -> dict:
+        return {
+            "rounds_made": self.rounds_made,
+            "iterations_done": self.iterations_done,
+            "labels": dict(self.labels),
+            "metrics": dict(self.metrics),
+            "initial_state": self._initial_state,
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.rounds_made = state_dict["rounds_made"]
+        self.iterations_done = state_dict["iterations_done"]
+        self.labels = {int(k): v for k, v in state_dict["labels"].items()}
+        self.metrics = dict(state_dict["metrics"])
+        self._initial_state = state_dict.get("initial_state")

@@ -1,0 +1,34 @@
+"""Depth supervision by labels (paper eq. 1): ``l_pseudo = sum_l mean_valid |D_label^l - D^l|``.
+
+The label ``(B, H, W)`` (0 = no label) is resampled to each level by nearest neighbour at the
+level's pixel centres (never blending depths across an edge); each level's L1 is a mean over
+its labelled pixels (the paper writes a sum; the mean keeps levels and image sizes comparable)
+and the levels are summed. The same loss on ground-truth depth is the supervised upper bound.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+def label_at(label: Tensor, size: tuple[int, int]) -> Tensor:
+    """``label`` ``(B, H, W)`` resampled to ``size`` = (H_l, W_l) by nearest neighbour."""
+    if tuple(label.shape[-2:]) == tuple(size):
+        return label
+    return F.interpolate(label.unsqueeze(1), size=size, mode="nearest-exact").squeeze(1)
+
+
+class PseudoDepthLoss(nn.Module):
+    def forward(self, depths: list[Tensor], label: Tensor) -> dict[str, Tensor]:
+        """``depths``: per level ``(B, H_l, W_l)``, level 0 first. Returns ``level<l>`` terms and ``total``."""
+        terms: dict[str, Tensor] = {}
+        for level, depth in enumerate(depths):
+            target = label_at(label.to(depth.dtype), depth.shape[-2:])
+            valid = target > 0
+            error = torch.where(valid, (depth - target).abs(), torch.zeros_like(depth))
+            terms[f"level{level}"] = error.sum() / valid.sum().clamp_min(1)
+        terms["total"] = torch.stack(list(terms.values())).sum()
+        terms["labelled"] = (label > 0).float().mean()
+        return terms

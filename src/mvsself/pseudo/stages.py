@@ -1,0 +1,183 @@
+"""The stages of a pseudo-label round, each from files to files (paper sec. 3.3, Algorithm 1).
+
+infer (HRR or LRI) -> filter (r_max, n_min) -> fuse (world points) -> surface (Screened
+Poisson) -> labels (ray-cast into every view at training resolution). Every stage writes into
+its own folder through :class:`~mvsself.pseudo.manifest.StageDir`, one atomically written file
+per item, so a killed round resumes where it stopped. File names, per scene ``S``::
+
+    infer/S/{view:08d}_depth.pfm  _conf.pfm  _cam.txt   depth, confidence and the camera they were inferred with
+    filter/S/{view:08d}.pfm                            kept depths (0 = filtered out)
+    fuse/S.ply                                         points, colours, normals
+    surface/S.ply                                      triangle mesh (absent when the scene was skipped)
+    labels/S/{view:08d}.pfm                            pseudo labels at training resolution (0 = no label)
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mvsself.data.dataset import MVSDataset, pseudo_label_path
+from mvsself.data.transforms import resize_depth, resize_image
+from mvsself.io import atomic_write, read_cam_file, read_image, read_pfm, write_cam_file, write_pfm, write_ply
+from mvsself.io.ply import read_ply
+from mvsself.models.batch import inference_mode, predict_sample
+from mvsself.recon.filter import ConsistencyFilter
+from mvsself.recon.fuse import fuse_points, view_points
+from mvsself.recon.meshes import read_mesh, write_mesh
+from mvsself.recon.render import RaycastScene
+from mvsself.recon.surface import EmptyCloudError, PoissonSurface
+from mvsself.types import Camera, Scene
+
+log = logging.getLogger(__name__)
+
+
+def inferred_paths(folder: Path, scene: str, view: int) -> tuple[Path, Path, Path]:
+    base = Path(folder) / scene / f"{view:08d}"
+    return Path(f"{base}_depth.pfm"), Path(f"{base}_conf.pfm"), Path(f"{base}_cam.txt")
+
+
+def infer_depths(
+    net: torch.nn.Module,
+    dataset: MVSDataset,
+    out_dir: Path,
+    n_levels: int | None,
+    autocast: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """Depth, confidence and camera of every reference view of ``dataset`` (one light each)."""
+    todo = [i for i, key in enumerate(dataset.keys) if not _inferred(out_dir, dataset, i)]
+    with inference_mode(net, autocast):
+        for i in tqdm(todo, desc=f"infer {len(todo)} views", disable=not progress, leave=False):
+            sample = dataset[i]
+            out = predict_sample(net, sample, n_levels)
+            depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
+            height, width = out.depth.shape[-2:]
+            depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
+            K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()
+            camera = Camera(K, cam_T_world, depth_min, (depth_max - depth_min) / 192, 192, depth_max, (width, height))
+            write_cam_file(cam_path, camera)
+            write_pfm(conf_path, out.confidence[0].float().cpu().numpy())
+            write_pfm(depth_path, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
+    return {"views": len(dataset.keys), "inferred": len(todo)}
+
+
+def _inferred(out_dir: Path, dataset: MVSDataset, i: int) -> bool:
+    key = dataset.keys[i]
+    return inferred_paths(out_dir, dataset.scenes[key.scene].name, key.ref_view)[0].is_file()
+
+
+def _load_inferred(folder: Path, scene: str, view: int) -> tuple[np.ndarray, np.ndarray, Camera]:
+    depth_path, conf_path, cam_path = inferred_paths(folder, scene, view)
+    return read_pfm(depth_path), read_pfm(conf_path), read_cam_file(cam_path)
+
+
+def filter_depths(
+    scene: Scene, infer_dir: Path, out_dir: Path, params: ConsistencyFilter | None, device: torch.device
+) -> dict:
+    """Keep the multi-view consistent depths of every view of ``scene`` (``params=None``: keep all)."""
+    views = sorted(scene.pairs)
+    loaded = {v: _load_inferred(infer_dir, scene.name, v) for v in views}
+    as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=torch.float32)  # noqa: E731
+    kept_pixels = total = 0
+    for v in views:
+        path = out_dir / scene.name / f"{v:08d}.pfm"
+        depth, confidence, camera = loaded[v]
+        if params is None:
+            kept = depth > 0
+        elif not path.is_file():
+            neighbours = params.neighbours(scene.pairs, v, loaded)
+            count = params.consistent_views(
+                as_tensor(depth),
+                as_tensor(camera.K),
+                as_tensor(camera.cam_T_world),
+                torch.stack([as_tensor(loaded[s][0]) for s in neighbours]),
+                torch.stack([as_tensor(loaded[s][2].K) for s in neighbours]),
+                torch.stack([as_tensor(loaded[s][2].cam_T_world) for s in neighbours]),
+            )
+            kept = params.keep(count, as_tensor(confidence)).cpu().numpy()
+        else:
+            kept = read_pfm(path) > 0
+        if not path.is_file():
+            write_pfm(path, np.where(kept, depth, 0).astype(np.float32))
+        kept_pixels += int(kept.sum())
+        total += kept.size
+    return {"kept": kept_pixels, "pixels": total}
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging."""
+
+    knn: int = 20
+    voxel_size: float | None = None
+
+
+def fuse_scene(
+    scene: Scene, infer_dir: Path, filter_dir: Path, out_path: Path, fusion: Fusion, image_set: str, light: int
+) -> dict:
+    """One world-space cloud of ``scene`` from its filtered depth maps, coloured by its images."""
+    clouds = []
+    for v in sorted(scene.pairs):
+        depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
+        camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
+        images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
+        image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
+        clouds.append(view_points(depth, depth > 0, camera.K, camera.cam_T_world, image))
+    cloud = fuse_points(clouds, knn=fusion.knn, voxel_size=fusion.voxel_size)
+    write_ply(out_path, cloud)
+    return {"points": len(cloud.points)}
+
+
+def surface_scene(cloud_path: Path, out_path: Path, poisson: PoissonSurface) -> dict:
+    """Screened Poisson mesh of one scene; a cloud too small for a surface skips the scene."""
+    try:
+        mesh = poisson(read_ply(cloud_path))
+    except EmptyCloudError as error:
+        log.warning("%s: no surface (%s); this scene keeps its previous labels", cloud_path.stem, error)
+        return {"skipped": str(error)}
+    write_mesh(out_path, mesh)
+    return {"vertices": len(mesh.vertices), "triangles": len(mesh.triangles)}
+
+
+def label_scene(
+    scene: Scene,
+    cameras: dict[int, Camera],
+    out_dir: Path,
+    mesh_path: Path | None,
+    filter_dir: Path,
+    previous_labels: Path | None,
+) -> dict:
+    """Pseudo labels of every view of ``scene`` at its training ``cameras``' sizes.
+
+    From the mesh when there is one (ray cast; no surface or outside the view's depth range =
+    no label); without MLF (``mesh_path=None``) the filtered depths resampled to the training
+    size; for a skipped scene the previous round's labels, else none.
+    """
+    raycaster = RaycastScene([read_mesh(mesh_path)]) if mesh_path is not None and mesh_path.is_file() else None
+    source = "mesh" if raycaster else "filtered" if mesh_path is None else "previous"
+    for v in sorted(scene.pairs):
+        path = pseudo_label_path(out_dir, scene.name, v)
+        if path.is_file():
+            continue
+        camera = cameras[v]
+        width, height = camera.image_size
+        if raycaster is not None:
+            depth_range = (camera.depth_min, camera.depth_max())
+            label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
+        elif source == "filtered":
+            label = resize_depth(read_pfm(filter_dir / scene.name / f"{v:08d}.pfm"), (width, height))
+        else:
+            previous = pseudo_label_path(previous_labels, scene.name, v) if previous_labels else None
+            if previous is not None and previous.is_file():
+                with atomic_write(path) as f:
+                    f.write(previous.read_bytes())
+                continue
+            label = np.zeros((height, width), np.float32)
+        write_pfm(path, label.astype(np.float32))
+    return {"source": source}

@@ -1,0 +1,64 @@
+"""Screened Poisson surface reconstruction (Kazhdan and Hoppe 2013, Open3D's implementation).
+
+Every parameter is passed to Open3D; vertices whose Poisson density (how many samples
+support them) is below the ``density_quantile`` of all densities are trimmed with their
+triangles, which removes the surface Poisson invents far from the data (the reference
+pipeline trimmed the lowest 5 %).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from mvsself.io.ply import PointCloud
+from mvsself.recon.meshes import Mesh
+
+
+class EmptyCloudError(ValueError):
+    """Too few points to reconstruct a surface from."""
+
+
+@dataclass(frozen=True)
+class PoissonSurface:
+    depth: int = 9  # octree depth: the grid is at most 2^depth per side (reference: 11-12 on DTU)
+    density_quantile: float = 0.05
+    scale: float = 1.1  # reconstruction cube / bounding cube of the samples
+    point_weight: float = 4.0  # screening: how strongly the surface is pulled through the points
+    samples_per_node: float = 1.5
+    linear_fit: bool = False
+    min_points: int = 100
+    n_threads: int = -1
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.depth <= 16:
+            raise ValueError(f"Poisson octree depth must be in 1..16, got {self.depth}")
+        if not 0 <= self.density_quantile < 1:
+            raise ValueError(f"density_quantile must be in [0, 1), got {self.density_quantile}")
+
+    def __call__(self, cloud: PointCloud) -> Mesh:
+        if len(cloud.points) < self.min_points:
+            raise EmptyCloudError(f"{len(cloud.points)} points, at least {self.min_points} needed for a surface")
+        if cloud.normals is None:
+            raise ValueError("Screened Poisson needs oriented normals")
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(cloud.points, np.float64)))
+        pcd.normals = o3d.utility.Vector3dVector(np.asarray(cloud.normals, np.float64))
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+                pcd,
+                depth=self.depth,
+                scale=self.scale,
+                linear_fit=self.linear_fit,
+                n_threads=self.n_threads,
+                samples_per_node=self.samples_per_node,
+                point_weight=self.point_weight,
+            )
+        densities = np.asarray(densities)
+        if self.density_quantile > 0 and len(densities):
+            mesh.remove_vertices_by_mask(densities < np.quantile(densities, self.density_quantile))
+        vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+        if len(triangles) == 0:
+            raise EmptyCloudError(f"Poisson made no surface from {len(cloud.points)} points")
+        return Mesh(vertices.copy(), triangles.astype(np.int32))

@@ -1,0 +1,82 @@
+"""task=self_train: iterative self-training on pseudo labels (paper Algorithm 1, lines 2-7);
+task=train_sup: the same training on ground-truth depth (the supervised upper bound);
+task=pseudo: one pseudo-label round with the weights in ``ckpt``."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+from mvsself.callbacks import PseudoLabelCallback
+from mvsself.eval import evaluate_depth
+from mvsself.systems import PseudoSupervisedMVSModule
+from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data
+from mvsself.tasks.train import build_net
+
+log = logging.getLogger(__name__)
+
+
+def _module(cfg: DictConfig, net: torch.nn.Module, lr: float | None = None) -> PseudoSupervisedMVSModule:
+    overrides = {"lr": lr} if lr is not None else {}
+    return PseudoSupervisedMVSModule(
+        net,
+        optimizer=hydra.utils.instantiate(cfg.optim.optimizer, **overrides),
+        scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
+        depth_thresholds=cfg.depth_thresholds,
+    )
+
+
+def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
+    if not cfg.ckpt:
+        log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
+    datamodule = prepare_data(cfg, metrics)
+    net = build_net(cfg)
+    callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
+    trainer = build_trainer(
+        cfg,
+        stage="self",
+        extra_callbacks=[callback],
+        max_epochs=callback.max_epochs,
+        max_steps=-1,
+        limit_train_batches=cfg.pseudo.batches_per_epoch or 1.0,
+        reload_dataloaders_every_n_epochs=1,
+        val_check_interval=1.0,
+        check_val_every_n_epoch=1,
+    )
+    resume = callback.checkpoint_dir / callback.resume_name if callback.checkpoint_dir else None
+    if resume is not None and resume.is_file():
+        log.info("self-training: resuming from %s", resume)
+    module = _module(cfg, net, cfg.pseudo.get("lr"))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=resume if resume and resume.is_file() else None)
+    metrics.update(callback.metrics)
+    held_out = held_out_loader(datamodule)
+    if held_out is not None and evaluate_after:
+        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, self-trained"))
+
+
+def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    datamodule = prepare_data(cfg, metrics)
+    if datamodule.depth_source["train"] != "gt":
+        raise ValueError("task=train_sup trains on ground truth: set data.depth_source.train=gt")
+    net = build_net(cfg)
+    trainer = build_trainer(cfg, stage="sup")
+    trainer.fit(_module(cfg, net), datamodule=datamodule)
+    torch.save({"state_dict": net.state_dict(), "stage": "sup"}, run_dir / "checkpoints" / "sup_final.ckpt")
+    held_out = held_out_loader(datamodule)
+    if held_out is not None:
+        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, supervised"))
+
+
+def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    if not cfg.ckpt:
+        raise ValueError("task=pseudo makes labels with a trained network: give ckpt=PATH")
+    datamodule = prepare_data(cfg, metrics)
+    net = build_net(cfg)
+    callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
+    result = callback.labeler.run(net, datamodule, callback.round_dir(1))
+    metrics.update({f"pseudo/iter1/{k}": v for k, v in result.metrics.items()})
+    metrics["pseudo/labels_dir"] = str(result.labels_dir)

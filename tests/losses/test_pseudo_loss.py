@@ -1,0 +1,35 @@
+"""l_pseudo: L1 on labelled pixels at every level, with the label resampled per level."""
+
+import torch
+
+from mvsself.losses import PseudoDepthLoss
+from mvsself.losses.pseudo import label_at
+
+
+def test_zero_at_the_label_and_unlabelled_pixels_do_not_count():
+    label = torch.full((1, 8, 8), 500.0)
+    label[:, :, :4] = 0  # no label on the left half
+    depths = [label.clone() + 0.0, torch.full((1, 4, 4), 500.0)]
+    depths[0][:, :, :4] = 123.0  # wrong where there is no label: ignored
+    terms = PseudoDepthLoss()(depths, label)
+    assert terms["total"] == 0
+    assert abs(terms["labelled"] - 0.5) < 1e-6
+
+
+def test_l1_per_level_is_a_mean_over_labelled_pixels_and_levels_sum():
+    label = torch.full((2, 8, 8), 500.0)
+    depths = [torch.full((2, 8, 8), 503.0, requires_grad=True), torch.full((2, 4, 4), 490.0, requires_grad=True)]
+    terms = PseudoDepthLoss()(depths, label)
+    torch.testing.assert_close(terms["level0"], torch.tensor(3.0))
+    torch.testing.assert_close(terms["level1"], torch.tensor(10.0))
+    torch.testing.assert_close(terms["total"], torch.tensor(13.0))
+    terms["total"].backward()
+    assert (depths[0].grad > 0).all() and (depths[1].grad < 0).all()
+
+
+def test_label_is_resampled_by_nearest_neighbour_at_level_pixel_centres():
+    label = torch.arange(16.0).reshape(1, 4, 4) + 1
+    half = label_at(label, (2, 2))
+    # pixel centre (0.5 + 2 i) of the finer grid rounds to index 2 i + 1
+    assert half.tolist() == [[[6.0, 8.0], [14.0, 16.0]]]
+    assert label_at(label, (4, 4)) is label

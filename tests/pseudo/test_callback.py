@@ -1,0 +1,97 @@
+"""PseudoLabelCallback inside Trainer.fit: rounds, iteration checkpoints, resume after a kill."""
+
+import lightning as L
+import pytest
+import torch
+
+from mvsself.callbacks import PseudoLabelCallback
+from mvsself.data.datamodules import SyntheticDataModule
+from mvsself.models import CVPMVSNet
+from mvsself.pseudo import Fusion, Inference, PseudoLabeler
+from mvsself.recon import ConsistencyFilter, PoissonSurface
+from mvsself.systems import PseudoSupervisedMVSModule
+
+
+def _datamodule(tiny_synthetic):
+    root, generator = tiny_synthetic
+    return SyntheticDataModule(
+        str(root),
+        generator,
+        n_src_views={"train": 2, "val": 2, "test": 2},
+        depth_source={"train": "none", "val": "gt", "test": "gt"},
+        lights={"test": [generator.test_light]},
+    )
+
+
+class CountingLabeler(PseudoLabeler):
+    def __init__(self, fail_on_call: int | None = None):
+        super().__init__(
+            Inference(image_set="hr", n_src_views=2),
+            ConsistencyFilter(r_max=20.0, n_min=0, n_neighbors=2),
+            Fusion(knn=8),
+            PoissonSurface(depth=6, min_points=10),
+        )
+        self.calls, self.fail_on_call = [], fail_on_call
+
+    def run(self, net, datamodule, round_dir, previous_labels=None, progress=True):
+        self.calls.append(round_dir.name)
+        if self.fail_on_call == len(self.calls):
+            raise RuntimeError(f"killed in {round_dir.name}")
+        return super().run(net, datamodule, round_dir, previous_labels, progress=False)
+
+
+def _fit(tmp_path, dm, labeler, ckpt_path=None):
+    torch.manual_seed(0)
+    callback = PseudoLabelCallback(
+        labeler, root=str(tmp_path / "pseudo"), rounds=2, checkpoint_dir=str(tmp_path / "checkpoints"), progress=False
+    )
+    trainer = L.Trainer(
+        max_epochs=callback.max_epochs,
+        limit_train_batches=2,
+        limit_val_batches=0,
+        reload_dataloaders_every_n_epochs=1,
+        callbacks=[callback],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    module = PseudoSupervisedMVSModule(CVPMVSNet(), optimizer=lambda params: torch.optim.Adam(params, 1e-3))
+    trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+    return callback
+
+
+def test_two_rounds_make_labels_checkpoints_and_metrics(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    labeler = CountingLabeler()
+    callback = _fit(tmp_path, dm, labeler)
+    assert labeler.calls == ["round1", "round2"]
+    assert (callback.rounds_made, callback.iterations_done) == (2, 2)
+    assert (tmp_path / "checkpoints" / "iter1.ckpt").is_file() and (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
+    assert dm.pseudo_dir.endswith("round2/labels")
+    assert {"pseudo/iter1/coverage", "pseudo/iter2/coverage"} <= set(callback.metrics)
+    state = callback.state_dict()
+    fresh = PseudoLabelCallback(labeler, root=str(tmp_path / "pseudo"))
+    fresh.load_state_dict(state)
+    assert fresh.state_dict() == state
+
+
+def test_a_run_killed_while_making_round_two_resumes_there(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    with pytest.raises(RuntimeError, match="killed in round2"):  # Lightning swallows a real KeyboardInterrupt
+        _fit(tmp_path, dm, CountingLabeler(fail_on_call=2))
+    resume = tmp_path / "checkpoints" / "self-last.ckpt"
+    assert resume.is_file() and (tmp_path / "checkpoints" / "iter1.ckpt").is_file()
+    labeler = CountingLabeler()
+    callback = _fit(tmp_path, _datamodule(tiny_synthetic), labeler, ckpt_path=resume)
+    assert labeler.calls == ["round2"]  # round 1 and its training are not redone
+    assert (callback.rounds_made, callback.iterations_done) == (2, 2)
+    assert (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
+
+
+def test_bad_callback_settings():
+    with pytest.raises(ValueError, match="weights"):
+        PseudoLabelCallback(CountingLabeler(), root="x", weights="sometimes")
+    with pytest.raises(ValueError, match="rounds"):
+        PseudoLabelCallback(CountingLabeler(), root="x", rounds=0)

@@ -1,0 +1,143 @@
+"""A pseudo-label round over files: known answers from an oracle network, resume, skipped scenes."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from mvsself.data.datamodules import SyntheticDataModule
+from mvsself.data.transforms import resize_depth
+from mvsself.io import read_pfm
+from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
+from mvsself.pseudo import Fusion, Inference, PseudoLabeler, stages
+from mvsself.pseudo import labeler as labeler_module
+from mvsself.recon import ConsistencyFilter, PoissonSurface
+
+
+class OracleNet(nn.Module):
+    """Returns the ground-truth depth of the reference view it recognises by its extrinsics."""
+
+    n_levels = 2
+
+    def __init__(self, scene, noise: float = 0.0):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(1))
+        self.noise = noise
+        self.views = [(torch.from_numpy(v.camera.cam_T_world).float(), read_pfm(v.depth)) for v in scene.views.values()]
+
+    def forward(self, images, intrinsics, extrinsics, depth_min, depth_max, n_levels=None):
+        H, W = images.shape[-2:]
+        distances = [float((T - extrinsics[0, 0]).abs().sum()) for T, _ in self.views]
+        depth = resize_depth(self.views[int(np.argmin(distances))][1], (W, H))
+        depth = torch.from_numpy(depth)[None] + self.noise
+        return CVPMVSNetOutput([depth], torch.ones_like(depth))
+
+
+def _datamodule(tiny_synthetic):
+    root, generator = tiny_synthetic
+    return SyntheticDataModule(
+        str(root),
+        generator,
+        n_src_views={"train": 2, "val": 2, "test": 2},
+        depth_source={"train": "none", "val": "gt", "test": "gt"},
+        lights={"test": [generator.test_light]},
+    )
+
+
+def _labeler(**overrides):
+    parts = dict(
+        inference=Inference(image_set="train", n_src_views=2),
+        filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
+        fusion=Fusion(knn=12),
+        surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100),
+    )
+    parts.update(overrides)
+    return PseudoLabeler(**parts)
+
+
+def test_oracle_depths_give_accurate_dense_labels(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    result = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
+    m = result.metrics
+    assert m["kept_fraction"] > 0.5
+    assert m["coverage"] > 0.8
+    # Poisson at octree depth 7 of a ~600-unit scene seen in 64x48 images: close, smoothed at edges
+    assert m["within_2"] > 0.85 and m["within_8"] > 0.95
+    label = read_pfm(result.labels_dir / scene.name / "00000000.pfm")
+    assert label.shape == (48, 64) and np.isfinite(label).all()
+    for stage in ("infer", "filter", "fuse", "surface", "labels"):
+        assert (tmp_path / "round1" / stage / "manifest.json").is_file()
+
+
+def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    result = _labeler(surface=None).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    assert result.metrics["abs_err"] < 1e-3  # exact ground truth, filtered
+    assert result.metrics["coverage"] == pytest.approx(result.metrics["kept_fraction"])
+    unfiltered = _labeler(surface=None, filter=None).run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
+    assert unfiltered.metrics["kept_fraction"] > result.metrics["kept_fraction"]
+
+
+def test_killed_round_resumes_without_redoing_finished_stages(tiny_synthetic, tmp_path, monkeypatch):
+    dm = _datamodule(tiny_synthetic)
+    net = OracleNet(dm.scenes("train")[0])
+    real_label_scene = labeler_module.label_scene
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt("killed while rendering")
+
+    monkeypatch.setattr(labeler_module, "label_scene", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _labeler().run(net, dm, tmp_path / "round1", progress=False)
+    finished = {p: p.stat().st_mtime_ns for p in (tmp_path / "round1").rglob("*") if p.is_file()}
+    assert (tmp_path / "round1" / "surface" / "manifest.json") in finished
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("a finished stage ran again")
+
+    for name in ("infer_depths", "filter_depths", "fuse_scene", "surface_scene"):
+        monkeypatch.setattr(labeler_module, name, must_not_run)
+    monkeypatch.setattr(labeler_module, "label_scene", real_label_scene)
+    result = _labeler().run(net, dm, tmp_path / "round1", progress=False)
+    assert result.metrics["coverage"] > 0.8
+    for path, mtime in finished.items():
+        if "labels" not in path.parts:
+            assert path.stat().st_mtime_ns == mtime, path
+
+
+def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    net = OracleNet(dm.scenes("train")[0])
+    _labeler().run(net, dm, tmp_path / "r", progress=False)
+    infer_manifest = (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns
+    surface_before = (tmp_path / "r" / "surface" / "manifest.json").read_text()
+    _labeler(filter=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(net, dm, tmp_path / "r", progress=False)
+    assert (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns == infer_manifest
+    assert (tmp_path / "r" / "surface" / "manifest.json").read_text() != surface_before
+
+
+def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp_path, caplog):
+    dm = _datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    good = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
+    # every depth off by a different amount per view: nothing is consistent, no points, no surface
+    wrong = _labeler(filter=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4))
+    noisy = OracleNet(scene)
+    for i, (T, depth) in enumerate(noisy.views):
+        noisy.views[i] = (T, np.where(depth > 0, depth + 7.0 * i, 0).astype(np.float32))
+    with caplog.at_level("WARNING"):
+        result = wrong.run(noisy, dm, tmp_path / "round2", previous_labels=good.labels_dir, progress=False)
+    assert "no surface" in caplog.text
+    assert result.metrics["coverage"] == pytest.approx(good.metrics["coverage"])
+    np.testing.assert_array_equal(
+        read_pfm(result.labels_dir / scene.name / "00000003.pfm"),
+        read_pfm(good.labels_dir / scene.name / "00000003.pfm"),
+    )
+    first = wrong.run(noisy, dm, tmp_path / "round_first", progress=False)
+    assert first.metrics["coverage"] == 0.0  # no previous labels: none at all, never invented ones
+
+
+def test_stage_functions_are_exported():
+    assert callable(stages.infer_depths) and callable(stages.label_scene)
