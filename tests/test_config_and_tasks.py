@@ -15,7 +15,21 @@ from mvsself.tasks.stages import StageNotImplementedError
 from support import ROOT, generator_overrides
 
 CONF = ROOT / "conf"
-GROUPS = ["data", "model", "loss", "optim", "pseudo", "eval", "trainer", "callbacks", "logger", "paths", "experiment", "sweep", "hydra"]
+GROUPS = [
+    "data",
+    "model",
+    "loss",
+    "optim",
+    "pseudo",
+    "eval",
+    "trainer",
+    "callbacks",
+    "logger",
+    "paths",
+    "experiment",
+    "sweep",
+    "hydra",
+]
 
 
 def _compose(overrides=()):
@@ -94,7 +108,7 @@ def test_generate_needs_synthetic_data(tmp_path):
 
 
 def test_unbuilt_stages_fail_clearly_and_still_leave_metrics(tmp_path):
-    for task in ("eval", "summary"):
+    for task in ("summary",):
         cfg = _compose([f"task={task}"])
         with pytest.raises(StageNotImplementedError, match=f"task={task}: .* not implemented yet"):
             run_task(cfg, run_dir=tmp_path / task)
@@ -159,6 +173,8 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"] + saved["time/eval_s"]
     report = (tmp_path / "report.md").read_text()
     assert "| iter2 |" in report and "Pseudo labels per round" in report
+    assert (tmp_path / "report_stages.png").is_file()
+    assert (tmp_path / "eval" / "iter2" / "maps" / "scan2" / "00000000_depth.png").is_file()
     # a rerun into the same folder trains nothing again and evaluates the same models
     again = run_task(cfg, run_dir=tmp_path)
     assert again["iter2/depth/abs_err"] == pytest.approx(metrics["iter2/depth/abs_err"], rel=1e-4)
@@ -201,3 +217,25 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
     # a looser filter keeps more: larger r_max, smaller n_min
     assert seen[(50.0, 0)] >= seen[(5.0, 0)] >= seen[(5.0, 2)]
     assert seen[(50.0, 0)] >= seen[(50.0, 2)]
+
+
+def test_train_sup_is_the_supervised_bound_on_ground_truth(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    base = [f"data.root={root}", *generator_overrides(generator), "model.n_planes=16", "trainer.max_steps=2"]
+    base += ["+trainer.limit_val_batches=1", "callbacks.progress_bar.refresh_rate=0"]
+    with pytest.raises(ValueError, match=r"depth_source\.train=gt"):
+        run_task(_compose(["task=train_sup", *base]), run_dir=tmp_path / "none")
+    metrics = run_task(_compose(["task=train_sup", "data.depth_source.train=gt", *base]), run_dir=tmp_path / "gt")
+    assert metrics["depth/abs_err"] > 0
+    assert (tmp_path / "gt" / "checkpoints" / "sup_final.ckpt").is_file()
+
+
+@pytest.mark.parametrize("option", _options("pseudo"))
+def test_every_pseudo_preset_builds_its_callback(option, tmp_path):
+    from mvsself.callbacks import PseudoLabelCallback
+
+    cfg = _compose([f"pseudo={option}", f"paths.output_dir={tmp_path}"])
+    callback = instantiate(cfg.pseudo.callback)
+    assert isinstance(callback, PseudoLabelCallback)
+    assert callback.max_epochs == cfg.pseudo.rounds * cfg.pseudo.epochs_per_round
+    assert callback.labeler.filter.r_max == cfg.pseudo.r_max and callback.labeler.filter.n_min == cfg.pseudo.n_min

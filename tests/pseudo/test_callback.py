@@ -95,3 +95,38 @@ def test_bad_callback_settings():
         PseudoLabelCallback(CountingLabeler(), root="x", weights="sometimes")
     with pytest.raises(ValueError, match="rounds"):
         PseudoLabelCallback(CountingLabeler(), root="x", rounds=0)
+
+
+def test_restart_mode_starts_every_iteration_from_the_initial_weights(tiny_synthetic, tmp_path):
+    from mvsself.pseudo.labeler import weights_fingerprint
+
+    class Watch(L.Callback):
+        def __init__(self):
+            self.at_epoch_start = []
+
+        def on_train_epoch_start(self, trainer, pl_module):
+            self.at_epoch_start.append(weights_fingerprint(pl_module.net))
+
+    torch.manual_seed(0)
+    net = CVPMVSNet()
+    initial = weights_fingerprint(net)
+    watch = Watch()
+    callback = PseudoLabelCallback(
+        CountingLabeler(), root=str(tmp_path / "p"), rounds=2, weights="restart", progress=False
+    )
+    trainer = L.Trainer(
+        max_epochs=2,
+        limit_train_batches=1,
+        limit_val_batches=0,
+        reload_dataloaders_every_n_epochs=1,
+        callbacks=[callback, watch],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    module = PseudoSupervisedMVSModule(net, optimizer=lambda params: torch.optim.Adam(params, 1e-3))
+    trainer.fit(module, datamodule=_datamodule(tiny_synthetic))
+    assert watch.at_epoch_start == [initial, initial]
+    assert weights_fingerprint(net) != initial

@@ -7,7 +7,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mvsself.eval.depth_metrics import threshold_name
-from mvsself.io import atomic_write
+from mvsself.eval.pictures import curves_picture
+from mvsself.io import atomic_write, write_image
 
 
 def _fmt(value, percent: bool = False) -> str:
@@ -19,6 +20,13 @@ def _fmt(value, percent: bool = False) -> str:
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return lines + ["| " + " | ".join(row) + " |" for row in rows]
+
+
+def _stage_curves(metrics: dict, stages: Sequence[str]):
+    names = {"held-out depth abs err": "depth/abs_err", "test depth abs err": "test/depth/abs_err"}
+    names |= {"cloud overall": "pcd/overall"}
+    series = {label: [metrics.get(f"{s}/{key}") for s in stages] for label, key in names.items()}
+    return curves_picture(series, list(stages), "errors per stage (scene units; lower is better)")
 
 
 def write_pipeline_report(
@@ -74,6 +82,9 @@ def write_pipeline_report(
             ]
         )
     lines += _table(header, rows)
+    if len(stages) > 1:
+        lines += ["", "![metrics per stage](report_stages.png)"]
+        write_image(run_dir / "report_stages.png", _stage_curves(metrics, stages))
     timings = sorted((k, v) for k, v in metrics.items() if "time/" in k and isinstance(v, (int, float)))
     lines += ["", "## Time", ""]
     lines += _table(["stage", "seconds"], [[k.replace("time/", "").removesuffix("_s"), f"{v:.1f}"] for k, v in timings])

@@ -14,10 +14,13 @@ from mvsself.data import MVSDataModule
 from mvsself.eval import evaluate_depth
 from mvsself.eval.depth_metrics import DepthMetrics
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
-from mvsself.eval.fusion import fuse_predictions, predict_depths
-from mvsself.io import write_ply
+from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
+from mvsself.eval.pictures import confidence_picture, depth_picture, error_picture
+from mvsself.eval.report import write_pipeline_report
+from mvsself.io import write_image, write_pfm, write_ply
 from mvsself.pseudo import levels_for
-from mvsself.tasks.stages import held_out_loader
+from mvsself.tasks.stages import held_out_loader, prepare_data
+from mvsself.tasks.train import build_net
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +30,21 @@ def test_levels(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule
         return int(cfg.eval.n_levels)
     train = datamodule.training_size()
     return levels_for(net.n_levels, train[0], test_width) if train else net.n_levels
+
+
+def write_maps(folder: Path, views: dict[int, ViewPrediction], max_error: float) -> None:
+    """Depth and confidence PFMs of every view, and PNGs of them and of the error where there is ground truth."""
+    for v, view in views.items():
+        stem = folder / f"{v:08d}"
+        write_pfm(f"{stem}_depth.pfm", view.depth)
+        write_pfm(f"{stem}_conf.pfm", view.confidence)
+        reference = view.gt_depth if view.gt_depth is not None else view.depth
+        valid = reference[reference > 0]
+        depth_range = tuple(np.percentile(valid, (1, 99))) if len(valid) else (0.0, 1.0)
+        write_image(f"{stem}_depth.png", depth_picture(view.depth, depth_range))
+        write_image(f"{stem}_conf.png", confidence_picture(view.confidence))
+        if view.gt_depth is not None:
+            write_image(f"{stem}_error.png", error_picture(view.depth, view.gt_depth, max_error))
 
 
 def evaluate_model(
@@ -39,7 +57,8 @@ def evaluate_model(
 ) -> dict[str, float]:
     """``depth/...`` on held-out views, ``test/depth/...`` and ``pcd/...`` (mean over scans) on the test split.
 
-    Writes one fused cloud per test scan to ``out_dir/{scan}.ply``.
+    Writes one fused cloud per test scan to ``out_dir/{scan}.ply`` and the test views' depth and
+    confidence maps (PFM and PNG, with error PNGs against ground truth) to ``out_dir/maps/{scan}/``.
     """
     gt_cache = {} if gt_cache is None else gt_cache
     metrics: dict[str, float] = {}
@@ -61,6 +80,7 @@ def evaluate_model(
         for view in views.values():
             if view.gt_depth is not None:
                 depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
+        write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
         cloud, kept = fuse_predictions(views, scene.pairs, check)
         write_ply(out_dir / f"{scene.name}.ply", cloud)
         metrics[f"test/{scene.name}/fused_fraction"] = kept
@@ -90,3 +110,14 @@ def evaluate_model(
             if not key.startswith("pcd/n_"):
                 metrics[key] = float(np.nanmean([s[key] for s in scores]))
     return metrics
+
+
+def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    """task=eval: the checkpoint ``ckpt`` over the held-out and test splits; ``report.md`` and pictures."""
+    if not cfg.ckpt:
+        raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
+    datamodule = prepare_data(cfg, metrics)
+    net = build_net(cfg)
+    result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
+    metrics.update(result)
+    write_pipeline_report(run_dir, {f"eval/{k}": v for k, v in result.items()}, ["eval"], 0, cfg.depth_thresholds)

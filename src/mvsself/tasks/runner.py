@@ -13,6 +13,7 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsself.io import atomic_write
+from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
 from mvsself.tasks.self_train import pseudo, self_train, train_sup
@@ -29,7 +30,7 @@ TASKS: dict[str, Task] = {
     "train_sup": train_sup,
     "self_train": self_train,
     "pseudo": pseudo,
-    "eval": not_implemented("eval", "evaluation", 6),
+    "eval": evaluate,
     "summary": not_implemented("summary", "the multirun summary", 7),
     "pipeline": pipeline,
 }

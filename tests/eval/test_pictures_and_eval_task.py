@@ -1,0 +1,57 @@
+"""Pictures (known colours at known values) and task=eval on a checkpoint."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from mvsself.eval.pictures import curves_picture, depth_picture, error_picture
+from mvsself.io import read_image, read_pfm
+from mvsself.models import CVPMVSNet
+from mvsself.tasks import run_task
+
+from support import ROOT, generator_overrides
+
+
+def test_pictures_mark_missing_values_black_and_order_values():
+    depth = np.array([[0.0, 500.0, 600.0, 700.0]], np.float32)
+    picture = depth_picture(depth, (500.0, 700.0))
+    assert picture.shape == (1, 4, 3) and (picture[0, 0] == 0).all()
+    assert not np.allclose(picture[0, 1], picture[0, 3])  # near and far differ
+    error = error_picture(depth, np.array([[600.0, 0.0, 601.0, 710.0]], np.float32), max_error=10)
+    assert (error[0, :2] == 0).all()  # no depth or no ground truth
+    assert error[0, 3].sum() > error[0, 2].sum()  # a larger error is brighter (inferno)
+    chart = curves_picture({"a": [3.0, 2.0, 1.0], "b": [None, 1.5, 1.0]}, ["init", "iter1", "iter2"], "t")
+    assert chart.shape == (360, 640, 3) and chart.min() < 0.5
+
+
+def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    torch.manual_seed(0)
+    ckpt = tmp_path / "net.ckpt"
+    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(
+            "config",
+            ["task=eval", f"ckpt={ckpt}", f"data.root={root}", *generator_overrides(generator), "model.n_planes=16"],
+        )
+    run_dir = tmp_path / "run"
+    metrics = run_task(cfg, run_dir)
+    saved = json.loads((run_dir / "metrics.json").read_text())
+    assert saved["depth/abs_err"] == pytest.approx(metrics["depth/abs_err"]) and saved["depth/abs_err"] > 0
+    assert "pcd/overall" in saved and 0 <= saved["pcd/fscore"] <= 1
+    maps = run_dir / "eval" / "maps" / "scan2"
+    depth = read_pfm(maps / "00000000_depth.pfm")
+    assert depth.shape == (96, 128) and (depth > 0).all()
+    assert read_image(maps / "00000000_error.png").shape == (96, 128, 3)
+    assert (run_dir / "eval" / "scan2.ply").is_file()
+    assert "| eval |" in (run_dir / "report.md").read_text()
+
+
+def test_eval_needs_a_checkpoint(tmp_path):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", ["task=eval"])
+    with pytest.raises(ValueError, match="give ckpt=PATH"):
+        run_task(cfg, tmp_path)
