@@ -5,7 +5,11 @@ from pathlib import Path
 
 os.environ.setdefault("MVSSELF_ROOT", str(Path(__file__).resolve().parent))
 
+import logging
+
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mvsself.tasks import run_task
@@ -13,7 +17,13 @@ from mvsself.tasks import run_task
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> None:
-    run_task(cfg)
+    try:
+        run_task(cfg)
+    except Exception:
+        if HydraConfig.get().mode != RunMode.MULTIRUN:
+            raise
+        # one bad job must not end a sweep: its metrics.json says why, task=summary shows it
+        logging.getLogger("mvsself").exception("job %s failed", HydraConfig.get().job.num)
 
 
 if __name__ == "__main__":

@@ -23,3 +23,8 @@ seed: 1
 ckpt: null
 # Depth-error thresholds (scene units) of the depth/within_<t> metrics.
 depth_thresholds: [2.0, 4.0, 8.0]
+# task=summary: the multirun folder to summarise, which metrics (keys ending so), the heat map's.
+summary:
+  dir: null
+  metrics: [depth/abs_err, depth/within_2, pcd/overall, pcd/fscore, coverage, kept_fraction]
+  heatmap: null

@@ -10,7 +10,6 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
 from mvsself.tasks import TASKS, run_task
-from mvsself.tasks.stages import StageNotImplementedError
 
 from support import ROOT, generator_overrides
 
@@ -107,12 +106,12 @@ def test_generate_needs_synthetic_data(tmp_path):
         run_task(cfg, run_dir=tmp_path)
 
 
-def test_unbuilt_stages_fail_clearly_and_still_leave_metrics(tmp_path):
-    for task in ("summary",):
-        cfg = _compose([f"task={task}"])
-        with pytest.raises(StageNotImplementedError, match=f"task={task}: .* not implemented yet"):
-            run_task(cfg, run_dir=tmp_path / task)
-        assert f"time/{task}_s" in json.loads((tmp_path / task / "metrics.json").read_text())
+def test_a_failed_task_leaves_metrics_with_the_error(tmp_path):
+    cfg = _compose(["task=summary"])
+    with pytest.raises(ValueError, match=r"summary\.dir"):
+        run_task(cfg, run_dir=tmp_path)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert "time/summary_s" in saved and saved["error"].startswith("ValueError: task=summary reads")
 
 
 def test_unknown_task(tmp_path):
@@ -201,22 +200,31 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
         "model.n_planes=16",
         "pseudo.callback.labeler.surface.depth=6",
         "pseudo.callback.progress=false",
-        "pseudo.r_max=5,50",
+        "pseudo.r_max=5,50,-1",  # -1: a bad job, which must not end the sweep
         "pseudo.n_min=0,2",
         f"hydra.sweep.dir={sweep_dir}",
     ]
     subprocess.run([sys.executable, str(ROOT / "run.py"), *args], check=True, capture_output=True, text=True)
     jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
-    assert len(jobs) == 4
+    assert len(jobs) == 6
     seen = {}
     for job in jobs:
         cfg = OmegaConf.load(job / "config.yaml")
         metrics = json.loads((job / "metrics.json").read_text())
+        if cfg.pseudo.r_max < 0:
+            assert "r_max must be positive" in metrics["error"]
+            continue
         seen[(cfg.pseudo.r_max, cfg.pseudo.n_min)] = metrics["pseudo/iter1/kept_fraction"]
     assert set(seen) == {(5.0, 0), (5.0, 2), (50.0, 0), (50.0, 2)}
     # a looser filter keeps more: larger r_max, smaller n_min
     assert seen[(50.0, 0)] >= seen[(5.0, 0)] >= seen[(5.0, 2)]
     assert seen[(50.0, 0)] >= seen[(50.0, 2)]
+    summary = run_task(_compose(["task=summary", f"summary.dir={sweep_dir}"]), run_dir=tmp_path / "summary")
+    assert summary["summary/jobs"] == 6 and summary["summary/failed"] == 2
+    table = (sweep_dir / "summary.md").read_text()
+    assert "pseudo.r_max" in table and "pseudo.n_min" in table and "r_max must be positive" in table
+    assert (sweep_dir / "summary.csv").read_text().count("\n") == 7
+    assert (sweep_dir / "summary_heatmap.png").is_file()
 
 
 def test_train_sup_is_the_supervised_bound_on_ground_truth(tiny_synthetic, tmp_path):
@@ -239,3 +247,14 @@ def test_every_pseudo_preset_builds_its_callback(option, tmp_path):
     assert isinstance(callback, PseudoLabelCallback)
     assert callback.max_epochs == cfg.pseudo.rounds * cfg.pseudo.epochs_per_round
     assert callback.labeler.filter.r_max == cfg.pseudo.r_max and callback.labeler.filter.n_min == cfg.pseudo.n_min
+
+
+@pytest.mark.parametrize("option", _options("sweep"))
+def test_every_sweep_preset_names_real_parameters(option):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=[f"sweep={option}"], return_hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    assert params
+    for key, values in params.items():
+        assert OmegaConf.select(cfg, key) is not None, key
+        assert len(str(values).split(",")) > 1

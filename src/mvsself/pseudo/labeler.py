@@ -162,9 +162,8 @@ class PseudoLabeler:
             summaries["surface"] = _run_stage(surface, run_surface)
             mesh_dir, upstream = surface.path, {"surface": surface.fingerprint}
 
-        labels = StageDir(
-            round_dir, "labels", {"mlf": self.surface is not None}, {**upstream, "previous": str(previous_labels)}
-        )
+        label_params = {"mlf": self.surface is not None, "training_size": datamodule.training_size()}
+        labels = StageDir(round_dir, "labels", label_params, {**upstream, "previous": str(previous_labels)})
 
         def run_labels() -> dict:
             sources = {

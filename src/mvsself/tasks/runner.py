@@ -17,7 +17,7 @@ from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
 from mvsself.tasks.self_train import pseudo, self_train, train_sup
-from mvsself.tasks.stages import not_implemented
+from mvsself.tasks.summary import summary
 from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
@@ -31,7 +31,7 @@ TASKS: dict[str, Task] = {
     "self_train": self_train,
     "pseudo": pseudo,
     "eval": evaluate,
-    "summary": not_implemented("summary", "the multirun summary", 7),
+    "summary": summary,
     "pipeline": pipeline,
 }
 
@@ -67,6 +67,9 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     start = time.perf_counter()
     try:
         TASKS[cfg.task](cfg, run_dir, metrics)
+    except BaseException as error:
+        metrics["error"] = f"{type(error).__name__}: {error}"
+        raise
     finally:
         metrics[f"time/{cfg.task}_s"] = time.perf_counter() - start
         path = write_metrics(run_dir, metrics)

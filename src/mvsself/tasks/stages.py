@@ -3,25 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
 import hydra
 import lightning as L
 from omegaconf import DictConfig
 
 from mvsself.data import MVSDataModule
-
-
-class StageNotImplementedError(NotImplementedError):
-    """A stage that a later issue builds; raised instead of producing anything fake."""
-
-
-def not_implemented(task: str, what: str, issue: int):
-    def run(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
-        raise StageNotImplementedError(f"task={task}: {what} is not implemented yet (issue {issue})")
-
-    run.__name__ = task
-    return run
 
 
 def build_datamodule(cfg: DictConfig) -> MVSDataModule:

@@ -1,0 +1,141 @@
+"""One table from a multirun: every job's swept parameters, status and chosen metrics.
+
+A job folder is a numbered folder of the sweep with ``.hydra/overrides.yaml`` and
+``metrics.json``; a failed job's ``metrics.json`` has an ``error`` entry, a killed one has none
+at all, and both become rows that say so instead of stopping the summary.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from omegaconf import OmegaConf
+
+from mvsself.io import atomic_write, write_image
+
+
+@dataclass
+class Job:
+    name: str
+    overrides: dict[str, str]
+    metrics: dict = field(default_factory=dict)
+    status: str = "ok"
+
+
+def read_jobs(sweep_dir: str | Path) -> list[Job]:
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"{sweep_dir}: no such multirun folder")
+    folders = sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    if not folders:
+        raise FileNotFoundError(f"{sweep_dir}: no job folders (0/, 1/, ...) in it; is it a multirun folder?")
+    jobs = []
+    for folder in folders:
+        overrides_file = folder / ".hydra" / "overrides.yaml"
+        items = list(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
+        overrides = dict(item.split("=", 1) for item in items or [] if "=" in item)
+        job = Job(folder.name, overrides)
+        metrics_file = folder / "metrics.json"
+        if not metrics_file.is_file():
+            job.status = "no metrics.json (killed or still running)"
+        else:
+            try:
+                job.metrics = json.loads(metrics_file.read_text())
+            except json.JSONDecodeError as error:
+                job.status = f"unreadable metrics.json: {error}"
+            if "error" in job.metrics:
+                job.status = "failed: " + " ".join(str(job.metrics["error"]).split())
+        jobs.append(job)
+    return jobs
+
+
+def swept_parameters(jobs: list[Job]) -> list[str]:
+    """The overrides whose values differ between jobs, in command-line order."""
+    keys = list(dict.fromkeys(k for job in jobs for k in job.overrides))
+    return [k for k in keys if len({job.overrides.get(k) for job in jobs}) > 1]
+
+
+def metric_columns(jobs: list[Job], suffixes: list[str]) -> list[str]:
+    keys = sorted({k for job in jobs for k, v in job.metrics.items() if isinstance(v, (int, float))})
+    return [k for k in keys if any(k.endswith(s) for s in suffixes)]
+
+
+def _cell(value) -> str:
+    if isinstance(value, float):
+        return "–" if not math.isfinite(value) else f"{value:.4g}"
+    return "–" if value is None else " ".join(str(value).split()).replace("|", "/")  # one table line
+
+
+def write_summary(sweep_dir: str | Path, suffixes: list[str], heatmap_metric: str | None = None) -> dict[str, Path]:
+    """``summary.md``, ``summary.csv`` and, for a two-parameter sweep, ``summary_heatmap.png`` in ``sweep_dir``."""
+    sweep_dir = Path(sweep_dir)
+    jobs = read_jobs(sweep_dir)
+    params, columns = swept_parameters(jobs), metric_columns(jobs, suffixes)
+    header = ["job", *params, "status", *columns]
+    rows = [
+        [job.name, *(job.overrides.get(p, "") for p in params), job.status, *(job.metrics.get(c) for c in columns)]
+        for job in jobs
+    ]
+    buffer = io.StringIO()
+    csv.writer(buffer).writerows([header, *rows])
+    written = {"csv": sweep_dir / "summary.csv", "md": sweep_dir / "summary.md"}
+    with atomic_write(written["csv"], "w") as f:
+        f.write(buffer.getvalue())
+    lines = [f"# Sweep {sweep_dir}", "", f"{len(jobs)} jobs, {sum(j.status == 'ok' for j in jobs)} finished.", ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
+    metric = heatmap_metric or (columns[0] if columns else None)
+    if len(params) == 2 and metric is not None:
+        written["heatmap"] = sweep_dir / "summary_heatmap.png"
+        write_image(written["heatmap"], heatmap(jobs, params, metric))
+        lines += ["", f"![{metric}](summary_heatmap.png)"]
+    with atomic_write(written["md"], "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return written
+
+
+def heatmap(jobs: list[Job], params: list[str], metric: str, cell: int = 90) -> np.ndarray:
+    """Rows: values of ``params[0]``, columns: ``params[1]``; the cell shows ``metric`` (grey = no value)."""
+
+    def ordered(values):
+        try:
+            return sorted(values, key=float)
+        except ValueError:
+            return sorted(values)
+
+    ys = ordered({j.overrides[params[0]] for j in jobs})
+    xs = ordered({j.overrides[params[1]] for j in jobs})
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for job in jobs:
+        value = job.metrics.get(metric)
+        if isinstance(value, (int, float)) and job.status == "ok":
+            grid[ys.index(job.overrides[params[0]]), xs.index(job.overrides[params[1]])] = value
+    left, top = 140, 60
+    canvas = np.full((top + cell * len(ys) + 20, left + cell * len(xs) + 20, 3), 255, np.uint8)
+    finite = grid[np.isfinite(grid)]
+    low, high = (finite.min(), finite.max()) if len(finite) else (0.0, 1.0)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    cv2.putText(canvas, f"{metric}  ({params[1]} ->)", (10, 20), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, y in enumerate(ys):
+        cv2.putText(canvas, f"{params[0].split('.')[-1]}={y}", (5, top + cell * i + cell // 2), font, 0.4, (0, 0, 0), 1)
+        for j, x in enumerate(xs):
+            if i == 0:
+                cv2.putText(canvas, str(x), (left + cell * j + cell // 3, top - 10), font, 0.4, (0, 0, 0), 1)
+            value = grid[i, j]
+            if np.isfinite(value):
+                level = int(255 * (value - low) / (high - low)) if high > low else 128
+                colour = cv2.applyColorMap(np.array([[level]], np.uint8), cv2.COLORMAP_VIRIDIS)[0, 0].tolist()
+                text = f"{value:.3g}"
+            else:
+                colour, text = [200, 200, 200], "failed"
+            x0, y0 = left + cell * j, top + cell * i
+            cv2.rectangle(canvas, (x0, y0), (x0 + cell - 2, y0 + cell - 2), colour, -1)
+            cv2.putText(canvas, text, (x0 + 8, y0 + cell // 2), font, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
