@@ -21,6 +21,8 @@ task: pipeline
 seed: 1
 # A checkpoint to start from or evaluate (task=eval).
 ckpt: null
+# A non-finite training loss: raise (stop, naming the batch) or skip (drop the batch, count it).
+on_nonfinite_loss: raise
 # Depth-error thresholds (scene units) of the depth/within_<t> metrics.
 depth_thresholds: [2.0, 4.0, 8.0]
 # task=summary: the multirun folder to summarise, which metrics (keys ending so), the heat map's.

@@ -141,3 +141,12 @@ def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp
 
 def test_stage_functions_are_exported():
     assert callable(stages.infer_depths) and callable(stages.label_scene)
+
+
+def test_non_finite_network_depths_stop_the_round_before_any_label(tiny_synthetic, tmp_path):
+    dm = _datamodule(tiny_synthetic)
+    net = OracleNet(dm.scenes("train")[0])
+    net.views[2] = (net.views[2][0], np.full_like(net.views[2][1], np.nan))
+    with pytest.raises(FloatingPointError, match="non-finite depths"):
+        _labeler().run(net, dm, tmp_path / "r", progress=False)
+    assert not (tmp_path / "r" / "labels").exists()

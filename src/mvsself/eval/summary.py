@@ -91,7 +91,8 @@ def write_summary(sweep_dir: str | Path, suffixes: list[str], heatmap_metric: st
     lines = [f"# Sweep {sweep_dir}", "", f"{len(jobs)} jobs, {sum(j.status == 'ok' for j in jobs)} finished.", ""]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
-    metric = heatmap_metric or (columns[0] if columns else None)
+    varying = [c for c in columns if len({_cell(job.metrics.get(c)) for job in jobs}) > 1]  # as shown
+    metric = heatmap_metric or next(iter(varying or columns), None)
     if len(params) == 2 and metric is not None:
         written["heatmap"] = sweep_dir / "summary_heatmap.png"
         write_image(written["heatmap"], heatmap(jobs, params, metric))
@@ -132,10 +133,10 @@ def heatmap(jobs: list[Job], params: list[str], metric: str, cell: int = 90) -> 
             if np.isfinite(value):
                 level = int(255 * (value - low) / (high - low)) if high > low else 128
                 colour = cv2.applyColorMap(np.array([[level]], np.uint8), cv2.COLORMAP_VIRIDIS)[0, 0].tolist()
-                text = f"{value:.3g}"
+                text, ink = f"{value:.3g}", (0, 0, 0) if level > 160 else (255, 255, 255)
             else:
-                colour, text = [200, 200, 200], "failed"
+                colour, text, ink = [200, 200, 200], "failed", (0, 0, 0)
             x0, y0 = left + cell * j, top + cell * i
             cv2.rectangle(canvas, (x0, y0), (x0 + cell - 2, y0 + cell - 2), colour, -1)
-            cv2.putText(canvas, text, (x0 + 8, y0 + cell // 2), font, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(canvas, text, (x0 + 8, y0 + cell // 2), font, 0.45, ink, 1, cv2.LINE_AA)
     return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB).astype(np.float32) / 255

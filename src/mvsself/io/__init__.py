@@ -1,6 +1,6 @@
 """Readers and writers of the MVSNet / DTU file formats, validated at the edge."""
 
-from mvsself.io.atomic import atomic_path, atomic_write
+from mvsself.io.atomic import atomic_path, atomic_write, exclusive_lock
 from mvsself.io.cameras import read_cam_file, write_cam_file
 from mvsself.io.dtu_gt import ObsMask, read_obs_mask, read_plane, write_obs_mask, write_plane
 from mvsself.io.errors import MVSFormatError
@@ -17,6 +17,7 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "check_pair_views",
+    "exclusive_lock",
     "image_size",
     "read_cam_file",
     "read_image",

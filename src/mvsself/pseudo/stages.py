@@ -57,6 +57,11 @@ def infer_depths(
             sample = dataset[i]
             out = predict_sample(net, sample, n_levels)
             depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
+            if not torch.isfinite(out.depth).all():
+                raise FloatingPointError(
+                    f"{sample['scene']} view {int(sample['view_ids'][0])}: the network gave non-finite depths; "
+                    "no pseudo label is written from them"
+                )
             height, width = out.depth.shape[-2:]
             depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
             K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import lightning as L
+import torch
 from torch import Tensor, nn
 
 from mvsself.eval.depth_metrics import DepthMetrics
@@ -20,8 +21,12 @@ class MVSModule(L.LightningModule):
         optimizer: Callable,
         scheduler: Callable | None = None,
         depth_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
+        on_nonfinite: str = "raise",
     ) -> None:
         super().__init__()
+        if on_nonfinite not in ("raise", "skip"):
+            raise ValueError(f"on_nonfinite must be 'raise' or 'skip', got {on_nonfinite!r}")
+        self.on_nonfinite = on_nonfinite
         self.net = net
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.val_depth = DepthMetrics(depth_thresholds)
@@ -37,6 +42,19 @@ class MVSModule(L.LightningModule):
             on_step=True,
             on_epoch=True,
         )
+
+    def checked_total(self, terms: dict[str, Tensor], batch: dict) -> Tensor | None:
+        """The loss to optimise; a non-finite one stops training with the batch named, or skips it (``None``)."""
+        total = terms["total"]
+        if torch.isfinite(total):
+            return total
+        where = f"step {self.global_step}, scene {batch['scene']}, views {batch['view_ids'].tolist()}"
+        if self.on_nonfinite == "raise":
+            raise FloatingPointError(
+                f"non-finite loss ({float(total)}) at {where}; on_nonfinite_loss=skip skips such batches"
+            )
+        self.log("train/skipped_batches", 1.0, reduce_fx="sum", on_step=False, on_epoch=True)
+        return None
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         if "depth" not in batch:  # no ground truth in this data: nothing to measure

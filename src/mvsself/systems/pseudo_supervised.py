@@ -6,8 +6,6 @@ Which labels a batch carries is the data's choice (``data.depth_source.train``: 
 
 from __future__ import annotations
 
-import torch
-
 from mvsself.losses.pseudo import PseudoDepthLoss
 from mvsself.systems.base import MVSModule
 
@@ -22,9 +20,7 @@ class PseudoSupervisedMVSModule(MVSModule):
             raise ValueError("pseudo-supervised training needs labels: set data.depth_source.train to pseudo or gt")
         out = self(batch)
         terms = self.loss(out.depths, batch["depth"])
-        if not torch.isfinite(terms["total"]):
-            views = batch["view_ids"].tolist()
-            scene = batch["scene"]
-            raise FloatingPointError(f"non-finite loss at step {self.global_step} (scene {scene}, views {views})")
-        self.log_terms("train", terms, batch_size=batch["images"].shape[0])
-        return terms["total"]
+        total = self.checked_total(terms, batch)
+        if total is not None:
+            self.log_terms("train", terms, batch_size=batch["images"].shape[0])
+        return total

@@ -16,5 +16,7 @@ class UnsupervisedMVSModule(MVSModule):
     def training_step(self, batch: dict, batch_idx: int):
         out = self(batch)
         terms = self.loss(out, batch["extrinsics"])
-        self.log_terms("train", terms, batch_size=batch["images"].shape[0])
-        return terms["total"]
+        total = self.checked_total(terms, batch)
+        if total is not None:
+            self.log_terms("train", terms, batch_size=batch["images"].shape[0])
+        return total

@@ -12,7 +12,7 @@ from pathlib import Path
 import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from mvsself.io import atomic_write
+from mvsself.io import atomic_write, exclusive_lock
 from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
@@ -59,7 +59,11 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         run_dir = Path(run_dir)
         with open_dict(cfg):
             cfg.paths.output_dir = str(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    with exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
+        return _run_locked(cfg, run_dir)
+
+
+def _run_locked(cfg: DictConfig, run_dir: Path) -> dict:
     with atomic_write(run_dir / "config.yaml", "w") as f:
         f.write(OmegaConf.to_yaml(cfg, resolve=True))
     L.seed_everything(cfg.seed, workers=True, verbose=False)

@@ -27,6 +27,7 @@ def _module(cfg: DictConfig, net: torch.nn.Module, lr: float | None = None) -> P
         optimizer=hydra.utils.instantiate(cfg.optim.optimizer, **overrides),
         scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
         depth_thresholds=cfg.depth_thresholds,
+        on_nonfinite=cfg.on_nonfinite_loss,
     )
 
 

@@ -38,6 +38,7 @@ def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: b
         optimizer=hydra.utils.instantiate(cfg.optim.optimizer),
         scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
         depth_thresholds=cfg.depth_thresholds,
+        on_nonfinite=cfg.on_nonfinite_loss,
     )
     trainer = build_trainer(cfg, stage="unsup")
     trainer.fit(module, datamodule=datamodule)

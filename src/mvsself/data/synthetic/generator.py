@@ -13,7 +13,6 @@ with other parameters is refused, never overwritten.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import math
@@ -35,6 +34,7 @@ from mvsself.io import (
     ObsMask,
     PointCloud,
     atomic_write,
+    exclusive_lock,
     write_cam_file,
     write_image,
     write_obs_mask,
@@ -257,11 +257,7 @@ class SyntheticWriter:
     def write(self) -> dict[str, float]:
         """Generate everything not yet generated; returns ``{"time/generate_s": ..., ...}``."""
         self.root.mkdir(parents=True, exist_ok=True)
-        with open(self.root / ".synthetic.lock", "w") as lock:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise RuntimeError(f"another process is generating synthetic data in {self.root}") from None
+        with exclusive_lock(self.root / ".synthetic.lock", f"generating synthetic data in {self.root}"):
             return self._write_locked()
 
     def _write_locked(self) -> dict[str, float]:

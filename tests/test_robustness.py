@@ -1,0 +1,49 @@
+"""Bad situations get a clear error or a safe recovery: busy or unwritable run folders, non-finite losses."""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from mvsself.io import exclusive_lock
+from mvsself.models import CVPMVSNet
+from mvsself.systems import PseudoSupervisedMVSModule
+from mvsself.tasks import run_task
+
+from support import ROOT
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", ["task=summary", *overrides])
+
+
+def test_a_second_run_into_a_busy_folder_stops_before_writing(tmp_path):
+    with exclusive_lock(tmp_path / ".mvsself.lock", "writing"):
+        with pytest.raises(RuntimeError, match=r"another process \(pid \d+\) is writing to"):
+            run_task(_cfg(), run_dir=tmp_path)
+    assert not (tmp_path / "metrics.json").exists() and not (tmp_path / "config.yaml").exists()
+    with pytest.raises(ValueError, match=r"summary\.dir"):  # the lock is free again
+        run_task(_cfg(), run_dir=tmp_path)
+
+
+def test_an_unwritable_output_folder_is_named(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(OSError, match=r"a_file/run: cannot write to this folder \(Not a directory\)"):
+        run_task(_cfg(), run_dir=blocker / "run")
+
+
+def _batch():
+    return {"scene": ["scan1"], "view_ids": torch.tensor([[3, 1, 2]])}
+
+
+def test_non_finite_loss_raises_naming_the_batch_or_is_skipped():
+    net = CVPMVSNet(n_planes=8)
+    module = PseudoSupervisedMVSModule(net, optimizer=torch.optim.Adam)
+    with pytest.raises(FloatingPointError, match=r"scene \['scan1'\], views \[\[3, 1, 2\]\].*on_nonfinite_loss=skip"):
+        module.checked_total({"total": torch.tensor(float("nan"))}, _batch())
+    skipping = PseudoSupervisedMVSModule(net, optimizer=torch.optim.Adam, on_nonfinite="skip")
+    assert skipping.checked_total({"total": torch.tensor(float("inf"))}, _batch()) is None
+    assert skipping.checked_total({"total": torch.tensor(1.5)}, _batch()) == 1.5
+    with pytest.raises(ValueError, match="on_nonfinite"):
+        PseudoSupervisedMVSModule(net, optimizer=torch.optim.Adam, on_nonfinite="ignore")
