@@ -67,3 +67,17 @@ def mvsnet_read_pfm(path):
         scale = float(f.readline().decode().rstrip())
         data = np.fromfile(f, ("<" if scale < 0 else ">") + "f")
     return np.flipud(data.reshape(height, width))
+
+
+def tiny_datamodule(tiny_synthetic):
+    """The tiny synthetic data as a DataModule: 2 sources, no training labels, test light only for testing."""
+    from mvsself.data.datamodules import SyntheticDataModule
+
+    root, generator = tiny_synthetic
+    return SyntheticDataModule(
+        str(root),
+        generator,
+        n_src_views={"train": 2, "val": 2, "test": 2},
+        depth_source={"train": "none", "val": "gt", "test": "gt"},
+        lights={"test": [generator.test_light]},
+    )

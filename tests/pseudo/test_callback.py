@@ -5,22 +5,12 @@ import pytest
 import torch
 
 from mvsself.callbacks import PseudoLabelCallback
-from mvsself.data.datamodules import SyntheticDataModule
 from mvsself.models import CVPMVSNet
 from mvsself.pseudo import Fusion, Inference, PseudoLabeler
 from mvsself.recon import ConsistencyFilter, PoissonSurface
 from mvsself.systems import PseudoSupervisedMVSModule
 
-
-def _datamodule(tiny_synthetic):
-    root, generator = tiny_synthetic
-    return SyntheticDataModule(
-        str(root),
-        generator,
-        n_src_views={"train": 2, "val": 2, "test": 2},
-        depth_source={"train": "none", "val": "gt", "test": "gt"},
-        lights={"test": [generator.test_light]},
-    )
+from support import tiny_datamodule
 
 
 class CountingLabeler(PseudoLabeler):
@@ -63,7 +53,7 @@ def _fit(tmp_path, dm, labeler, ckpt_path=None):
 
 
 def test_two_rounds_make_labels_checkpoints_and_metrics(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     labeler = CountingLabeler()
     callback = _fit(tmp_path, dm, labeler)
     assert labeler.calls == ["round1", "round2"]
@@ -78,13 +68,13 @@ def test_two_rounds_make_labels_checkpoints_and_metrics(tiny_synthetic, tmp_path
 
 
 def test_a_run_killed_while_making_round_two_resumes_there(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     with pytest.raises(RuntimeError, match="killed in round2"):  # Lightning swallows a real KeyboardInterrupt
         _fit(tmp_path, dm, CountingLabeler(fail_on_call=2))
     resume = tmp_path / "checkpoints" / "self-last.ckpt"
     assert resume.is_file() and (tmp_path / "checkpoints" / "iter1.ckpt").is_file()
     labeler = CountingLabeler()
-    callback = _fit(tmp_path, _datamodule(tiny_synthetic), labeler, ckpt_path=resume)
+    callback = _fit(tmp_path, tiny_datamodule(tiny_synthetic), labeler, ckpt_path=resume)
     assert labeler.calls == ["round2"]  # round 1 and its training are not redone
     assert (callback.rounds_made, callback.iterations_done) == (2, 2)
     assert (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
@@ -127,6 +117,6 @@ def test_restart_mode_starts_every_iteration_from_the_initial_weights(tiny_synth
         default_root_dir=str(tmp_path),
     )
     module = PseudoSupervisedMVSModule(net, optimizer=lambda params: torch.optim.Adam(params, 1e-3))
-    trainer.fit(module, datamodule=_datamodule(tiny_synthetic))
+    trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
     assert watch.at_epoch_start == [initial, initial]
     assert weights_fingerprint(net) != initial

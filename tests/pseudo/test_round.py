@@ -5,13 +5,14 @@ import pytest
 import torch
 from torch import nn
 
-from mvsself.data.datamodules import SyntheticDataModule
 from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.pseudo import Fusion, Inference, PseudoLabeler, stages
 from mvsself.pseudo import labeler as labeler_module
 from mvsself.recon import ConsistencyFilter, PoissonSurface
+
+from support import tiny_datamodule
 
 
 class OracleNet(nn.Module):
@@ -33,17 +34,6 @@ class OracleNet(nn.Module):
         return CVPMVSNetOutput([depth], torch.ones_like(depth))
 
 
-def _datamodule(tiny_synthetic):
-    root, generator = tiny_synthetic
-    return SyntheticDataModule(
-        str(root),
-        generator,
-        n_src_views={"train": 2, "val": 2, "test": 2},
-        depth_source={"train": "none", "val": "gt", "test": "gt"},
-        lights={"test": [generator.test_light]},
-    )
-
-
 def _labeler(**overrides):
     parts = dict(
         inference=Inference(image_set="train", n_src_views=2),
@@ -56,7 +46,7 @@ def _labeler(**overrides):
 
 
 def test_oracle_depths_give_accurate_dense_labels(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     result = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
     m = result.metrics
@@ -71,7 +61,7 @@ def test_oracle_depths_give_accurate_dense_labels(tiny_synthetic, tmp_path):
 
 
 def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     result = _labeler(surface=None).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert result.metrics["abs_err"] < 1e-3  # exact ground truth, filtered
@@ -81,7 +71,7 @@ def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
 
 
 def test_killed_round_resumes_without_redoing_finished_stages(tiny_synthetic, tmp_path, monkeypatch):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     net = OracleNet(dm.scenes("train")[0])
     real_label_scene = labeler_module.label_scene
 
@@ -108,7 +98,7 @@ def test_killed_round_resumes_without_redoing_finished_stages(tiny_synthetic, tm
 
 
 def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     net = OracleNet(dm.scenes("train")[0])
     _labeler().run(net, dm, tmp_path / "r", progress=False)
     infer_manifest = (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns
@@ -119,7 +109,7 @@ def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, t
 
 
 def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp_path, caplog):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     good = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
     # every depth off by a different amount per view: nothing is consistent, no points, no surface
@@ -144,7 +134,7 @@ def test_stage_functions_are_exported():
 
 
 def test_non_finite_network_depths_stop_the_round_before_any_label(tiny_synthetic, tmp_path):
-    dm = _datamodule(tiny_synthetic)
+    dm = tiny_datamodule(tiny_synthetic)
     net = OracleNet(dm.scenes("train")[0])
     net.views[2] = (net.views[2][0], np.full_like(net.views[2][1], np.nan))
     with pytest.raises(FloatingPointError, match="non-finite depths"):
