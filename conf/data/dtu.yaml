@@ -5,6 +5,8 @@ root: ${paths.data_dir}/dtu_training
 scans: {train: "mvsnet:train", val: "mvsnet:val", test: "mvsnet:test"}
 # MVSNet's DTU test set in the test layout (scan*/cams, scan*/images, scan*/pair.txt), if any.
 test_root: null
+# Where Points/stl and ObsMask/ (DTU's point-cloud ground truth) live, if not under root.
+eval_root: null
 # Override any file pattern of DTUTrainingLayout / TestLayout, e.g. {image: "..."}.
 layout: {}
 test_layout: {}
