@@ -23,5 +23,6 @@ pad_mode: replicate
 fast_kernels: true
 # Autocast the convolutions: null (fp32, the code's default), a dtype name (bfloat16), or auto:
 # bfloat16 on CPUs with native bf16 units (AMX / AVX512-BF16: ~1.8x faster training, ~3x faster
-# inference, the same accuracy on the built-in data: held-out 6.24 vs 6.30 mm), fp32 elsewhere (GPUs).
+# inference, the same accuracy on the built-in data: held-out 6.24 vs 6.30 mm, but not bit-reproducible
+# run to run: use null for that), fp32 elsewhere (GPUs).
 conv_autocast: auto
