@@ -58,21 +58,12 @@ def fuse_predictions(
     views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
 ) -> tuple[PointCloud, float]:
     """The consistent depths of every view as one cloud, and the kept share of pixels."""
-    as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
+    maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
     points, colors, kept_total, pixels = [], [], 0, 0
     for v, view in views.items():
-        neighbours = check.neighbours(pairs, v, views)
-        if not neighbours:
+        if not check.neighbours(pairs, v, views):
             continue
-        count = check.consistent_views(
-            as_tensor(view.depth),
-            as_tensor(view.K),
-            as_tensor(view.cam_T_world),
-            torch.stack([as_tensor(views[s].depth) for s in neighbours]),
-            torch.stack([as_tensor(views[s].K) for s in neighbours]),
-            torch.stack([as_tensor(views[s].cam_T_world) for s in neighbours]),
-        )
-        kept = check.keep(count, as_tensor(view.confidence)).numpy()
+        kept = check.kept_pixels(v, maps, pairs)
         fused = view_points(view.depth, kept, view.K, view.cam_T_world, view.image)
         points.append(fused.points)
         colors.append(fused.colors)

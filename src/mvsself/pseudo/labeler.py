@@ -69,6 +69,14 @@ def levels_for(train_levels: int, train_width: int, width: int) -> int:
     return max(1, train_levels + round(math.log2(width / train_width)))
 
 
+def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int, n_levels: int | None = None) -> int:
+    """``n_levels`` if given, else the network's training levels plus log2(``width`` / training width)."""
+    if n_levels:
+        return int(n_levels)
+    train = datamodule.training_size()
+    return levels_for(net.n_levels, train[0], width) if train else net.n_levels
+
+
 class PseudoLabeler:
     """Algorithm 1, lines 2-6. ``filter=None`` turns filtering off, ``surface=None`` turns MLF off."""
 
@@ -104,8 +112,7 @@ class PseudoLabeler:
         )
         cameras = {s.name: self._training_cameras(datamodule, s) for s in scenes}
         height, width = dataset[0]["images"].shape[-2:]
-        train_width = next(iter(cameras[scenes[0].name].values())).image_size[0]
-        n_levels = self.inference.n_levels or levels_for(net.n_levels, train_width, width)
+        n_levels = inference_levels(net, datamodule, width, self.inference.n_levels)
         device = next(net.parameters()).device
         names = [s.name for s in scenes]
 

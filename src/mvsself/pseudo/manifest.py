@@ -29,11 +29,19 @@ def _versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
-    for package in ("mvsself", "torch", "open3d", "numpy"):
-        try:
-            out[package] = version(package)
-        except PackageNotFoundError:
-            out[package] = "unknown"
+    for package, distributions in (
+        ("mvsself", ["mvsself"]),
+        ("torch", ["torch"]),
+        ("numpy", ["numpy"]),
+        ("open3d", ["open3d", "open3d-cpu"]),
+    ):
+        out[package] = "unknown"
+        for distribution in distributions:
+            try:
+                out[package] = version(distribution)
+                break
+            except PackageNotFoundError:
+                continue
     return out
 
 

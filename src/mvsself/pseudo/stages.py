@@ -87,28 +87,18 @@ def filter_depths(
 ) -> dict:
     """Keep the multi-view consistent depths of every view of ``scene`` (``params=None``: keep all)."""
     views = sorted(scene.pairs)
-    loaded = {v: _load_inferred(infer_dir, scene.name, v) for v in views}
-    as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=torch.float32)  # noqa: E731
+    maps = {}
+    for v in views:
+        depth, confidence, camera = _load_inferred(infer_dir, scene.name, v)
+        maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
     kept_pixels = total = 0
     for v in views:
         path = out_dir / scene.name / f"{v:08d}.pfm"
-        depth, confidence, camera = loaded[v]
-        if params is None:
-            kept = depth > 0
-        elif not path.is_file():
-            neighbours = params.neighbours(scene.pairs, v, loaded)
-            count = params.consistent_views(
-                as_tensor(depth),
-                as_tensor(camera.K),
-                as_tensor(camera.cam_T_world),
-                torch.stack([as_tensor(loaded[s][0]) for s in neighbours]),
-                torch.stack([as_tensor(loaded[s][2].K) for s in neighbours]),
-                torch.stack([as_tensor(loaded[s][2].cam_T_world) for s in neighbours]),
-            )
-            kept = params.keep(count, as_tensor(confidence)).cpu().numpy()
-        else:
+        depth = maps[v][0]
+        if path.is_file():
             kept = read_pfm(path) > 0
-        if not path.is_file():
+        else:
+            kept = depth > 0 if params is None else params.kept_pixels(v, maps, scene.pairs, device)
             write_pfm(path, np.where(kept, depth, 0).astype(np.float32))
         kept_pixels += int(kept.sum())
         total += kept.size

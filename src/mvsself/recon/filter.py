@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -70,3 +71,29 @@ class ConsistencyFilter:
                 raise ValueError("min_confidence is set but no confidence map was given")
             kept &= confidence >= self.min_confidence
         return kept
+
+    def kept_pixels(
+        self,
+        view: int,
+        maps: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]],
+        pairs: dict[int, list[tuple[int, float]]],
+        device: torch.device | str = "cpu",
+    ) -> np.ndarray:
+        """``(H, W)`` bool of ``view`` among ``maps`` = ``{view: (depth, K, cam_T_world, confidence)}`` (numpy).
+
+        Compared on ``device`` with the view's :meth:`neighbours` in ``maps``; none = nothing kept.
+        """
+        depth, K, cam_T_world, confidence = maps[view]
+        neighbours = self.neighbours(pairs, view, maps)
+        if not neighbours:
+            return np.zeros(depth.shape, bool)
+        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=torch.float32)  # noqa: E731
+        count = self.consistent_views(
+            as_tensor(depth),
+            as_tensor(K),
+            as_tensor(cam_T_world),
+            torch.stack([as_tensor(maps[s][0]) for s in neighbours]),
+            torch.stack([as_tensor(maps[s][1]) for s in neighbours]),
+            torch.stack([as_tensor(maps[s][2]) for s in neighbours]),
+        )
+        return self.keep(count, None if confidence is None else as_tensor(confidence)).cpu().numpy()

@@ -18,18 +18,11 @@ from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
 from mvsself.eval.pictures import confidence_picture, depth_picture, error_picture
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import write_image, write_pfm, write_ply
-from mvsself.pseudo import levels_for
+from mvsself.pseudo import inference_levels
 from mvsself.tasks.stages import held_out_loader, prepare_data
 from mvsself.tasks.train import build_net
 
 log = logging.getLogger(__name__)
-
-
-def test_levels(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, test_width: int) -> int:
-    if cfg.eval.n_levels:
-        return int(cfg.eval.n_levels)
-    train = datamodule.training_size()
-    return levels_for(net.n_levels, train[0], test_width) if train else net.n_levels
 
 
 def write_maps(folder: Path, views: dict[int, ViewPrediction], max_error: float) -> None:
@@ -68,7 +61,7 @@ def evaluate_model(
     if not datamodule.scenes("test"):
         return metrics
     dataset = datamodule.dataset("test")
-    n_levels = test_levels(cfg, net, datamodule, dataset[0]["images"].shape[-1])
+    n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
     predictions = predict_depths(
         net, dataset, n_levels, cfg.eval.get("autocast"), desc=f"{name}: test views ({n_levels} levels)"
     )
