@@ -1,5 +1,6 @@
 """Running the network for inference: eval mode, no autograd, the autocast choice, state restored."""
 
+import pytest
 import torch
 
 from mvsself.models import CVPMVSNet
@@ -14,6 +15,8 @@ def test_inference_mode_sets_and_restores_mode_and_autocast():
     assert net.training and net.conv_autocast == "bfloat16" and torch.is_grad_enabled()
     with inference_mode(net, None):
         assert net.conv_autocast == "bfloat16"
+    with pytest.raises(ValueError, match="got 'bf16'"), inference_mode(net, "bf16"):
+        pass
 
 
 def test_auto_autocast_is_bf16_only_on_cpus_with_native_units():

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor, nn
 
-from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
+from mvsself.models.cvp_mvsnet import CVPMVSNetOutput, check_conv_autocast
 
 
 def forward_batch(net: nn.Module, batch: dict, n_levels: int | None = None) -> CVPMVSNetOutput:
@@ -27,6 +27,8 @@ def forward_batch(net: nn.Module, batch: dict, n_levels: int | None = None) -> C
 def inference_mode(net: nn.Module, autocast: str | None = None) -> Iterator[None]:
     """``net`` in eval mode without autograd inside the block, with ``conv_autocast=autocast``
     (``None``: its own setting; ``"off"``: fp32); the previous state comes back afterwards."""
+    if autocast != "off":
+        check_conv_autocast(autocast)
     was_training, previous = net.training, getattr(net, "conv_autocast", None)
     net.eval()
     if autocast is not None and hasattr(net, "conv_autocast"):

@@ -98,6 +98,12 @@ REFERENCE_REGULARIZER_CHANNELS = (16, 32, 64)
 _FEATURE_CHUNK_PIXELS = 1 << 22  # without autograd, the 2D CNN sees at most this many pixels per call
 
 
+def check_conv_autocast(name: str | None) -> None:
+    """``None``, ``"auto"`` or a torch dtype name, else a ``ValueError`` naming the value."""
+    if name not in (None, "auto") and not isinstance(getattr(torch, str(name), None), torch.dtype):
+        raise ValueError(f"conv_autocast must be None, 'auto' or a torch dtype name, got {name!r}")
+
+
 def native_bf16_autocast(device: torch.device) -> str | None:
     """``"bfloat16"`` where the CPU computes it natively (AMX / AVX512-BF16), else ``None`` (emulated bf16 is slow)."""
     if device.type != "cpu":
@@ -479,9 +485,7 @@ class CVPMVSNet(nn.Module):
         for name, value in (("n_planes", n_planes), ("n_residual", n_residual)):
             if value < 2 or value % 2:
                 raise ValueError(f"{name} must be even and >= 2 (the U-Net halves the depth axis), got {value}")
-        dtype = getattr(torch, str(conv_autocast), None)
-        if conv_autocast not in (None, "auto") and not isinstance(dtype, torch.dtype):
-            raise ValueError(f"conv_autocast must be None, 'auto' or a torch dtype name, got {conv_autocast!r}")
+        check_conv_autocast(conv_autocast)
         # Registration order = the reference state-dict order.
         self.featurePyramid = FeatureNet(feature_channels)
         self.cost_reg_refine = CostRegularizer(self.featurePyramid.out_channels, regularizer_channels, fast_kernels)
