@@ -3,6 +3,8 @@
 _target_: mvsself.data.TanksDataModule
 root: ${paths.data_dir}/tankandtemples
 scenes: {train: [], val: [], test: intermediate}
+# The official ground truth of the training scenes ({scene}/{scene}.ply, .json, _trans.txt), if any.
+eval_root: null
 layout: {}
 intrinsics_size: null
 n_src_views: {train: 2, val: 2, test: 4}

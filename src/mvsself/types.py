@@ -70,11 +70,12 @@ class View:
 
 @dataclass(frozen=True)
 class EvalGroundTruth:
-    """DTU-style point-cloud evaluation ground truth of a scene (all optional)."""
+    """Point-cloud evaluation ground truth of a scene (all optional): DTU's files or a T&T folder."""
 
     points: Path | None = None  # STL points PLY
     obs_mask: Path | None = None  # ObsMask{N}_10.mat
     plane: Path | None = None  # Plane{N}.mat
+    tanks: Path | None = None  # folder with {scene}.ply, {scene}.json, {scene}_trans.txt
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from mvsself.data.layouts import (
     read_scan_list,
 )
 from mvsself.data.synthetic import GeneratorConfig, SyntheticWriter
-from mvsself.types import Scene
+from mvsself.types import EvalGroundTruth, Scene
 
 SPLITS = ("train", "val", "test")
 
@@ -201,9 +201,14 @@ class FolderDataModule(MVSDataModule):
 
 
 class TanksDataModule(FolderDataModule):
-    """Tanks and Temples as preprocessed by MVSNet; splits name a scene set or list scenes."""
+    """Tanks and Temples as preprocessed by MVSNet; splits name a scene set or list scenes.
 
-    def __init__(self, root: str, scenes: dict[str, str | list[str]], **kwargs) -> None:
+    ``eval_root``: the official ground truth, ``{eval_root}/{scene}/{scene}.ply|.json|_trans.txt``
+    (the training set's; the other sets are scored by the benchmark's server).
+    """
+
+    def __init__(self, root: str, scenes: dict[str, str | list[str]], eval_root: str | None = None, **kwargs) -> None:
+        self.eval_root = Path(eval_root) if eval_root else None
         resolved = {}
         for split, spec in scenes.items():
             if isinstance(spec, str):
@@ -212,6 +217,18 @@ class TanksDataModule(FolderDataModule):
                 spec = TANKS_SCENES[spec]
             resolved[split] = list(spec or [])
         super().__init__(root, resolved, **kwargs)
+
+    def scenes(self, split: str) -> list[Scene]:
+        fresh = split not in self._scenes
+        scenes = super().scenes(split)
+        if fresh and self.eval_root is not None:
+            scenes = self._scenes[split] = [
+                replace(s, eval_gt=EvalGroundTruth(tanks=self.eval_root / s.name))
+                if (self.eval_root / s.name).is_dir()
+                else s
+                for s in scenes
+            ]
+        return scenes
 
 
 class SyntheticDataModule(DTUDataModule):

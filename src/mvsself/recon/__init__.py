@@ -1,6 +1,16 @@
 """Reconstruction primitives on arrays; the only package that imports Open3D."""
 
 from mvsself.recon.filter import ConsistencyFilter
+from mvsself.recon.registration import CropVolume, IcpResult, icp_point_to_point, similarity_transform, voxel_downsample
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 
-__all__ = ["ConsistencyFilter", "EmptyCloudError", "PoissonSurface"]
+__all__ = [
+    "ConsistencyFilter",
+    "CropVolume",
+    "EmptyCloudError",
+    "IcpResult",
+    "PoissonSurface",
+    "icp_point_to_point",
+    "similarity_transform",
+    "voxel_downsample",
+]
