@@ -10,6 +10,12 @@ weights and a fresh optimiser state after each new round instead of continuing.
 Its bookkeeping (rounds made, iterations trained, label folders) is part of Lightning
 checkpoints; before it makes a round it saves the resume checkpoint, and a round resumes from
 its stage manifests, so a run killed anywhere continues without redoing finished work.
+
+Under DDP every rank runs these hooks: all ranks make each round together (each its share of
+the views and scenes, see :mod:`mvsself.dist`), all get the same labels folder and metrics, and
+each points its own datamodule at it; rank 0 alone writes the iteration checkpoints, and the
+resume checkpoint is Lightning's (rank 0 writes, every rank calls). The round folder must be on
+a filesystem that every node sees.
 """
 
 from __future__ import annotations
@@ -77,8 +83,10 @@ class PseudoLabelCallback(Callback):
             return
         self.iterations_done = k
         if self.checkpoint_dir is not None:
-            self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-            torch.save({"state_dict": pl_module.net.state_dict(), "stage": f"iter{k}"}, self.iteration_checkpoint(k))
+            if trainer.is_global_zero:
+                self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+                state = {"state_dict": pl_module.net.state_dict(), "stage": f"iter{k}"}
+                torch.save(state, self.iteration_checkpoint(k))
             # with this iteration counted: a kill while the next round is made resumes from here
             trainer.save_checkpoint(self.checkpoint_dir / self.resume_name)
         if k < self.rounds:
@@ -97,13 +105,15 @@ class PseudoLabelCallback(Callback):
 
     def _make_round(self, k: int, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         previous = Path(self.labels[k - 1]) if k - 1 in self.labels else None
-        log.info("pseudo labels: round %d of %d into %s", k, self.rounds, self.round_dir(k))
+        if trainer.is_global_zero:
+            log.info("pseudo labels: round %d of %d into %s", k, self.rounds, self.round_dir(k))
         result = self.labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
         self.labels[k] = str(result.labels_dir)
         self.rounds_made = k
         self.metrics.update({f"pseudo/iter{k}/{name}": value for name, value in result.metrics.items()})
-        shown = {n: round(v, 4) for n, v in result.metrics.items() if not n.startswith("time/")}
-        log.info("pseudo labels: round %d done %s", k, shown)
+        if trainer.is_global_zero:
+            shown = {n: round(v, 4) for n, v in result.metrics.items() if not n.startswith("time/")}
+            log.info("pseudo labels: round %d done %s", k, shown)
 
     def state_dict(self) -> dict:
         return {

@@ -3,6 +3,14 @@
 ``PseudoLabeler.run(net, datamodule, round_dir)`` leaves ``round_dir/labels/{scene}/{view:08d}.pfm``
 for every training view (the ``pseudo_dir`` the data reads next) and returns the round's
 metrics: label coverage and, where ground truth exists, label error (never used for training).
+
+In a distributed run (a process group of several ranks, e.g. under DDP) every rank calls ``run``
+and the ranks share each stage's work (:mod:`mvsself.dist`): inference by views (rank 0's
+weights on every rank), filtering by views, fusion, surfaces and rendering by scenes. Rank 0
+alone opens a stage (removing stale outputs) while the others wait, and finishes it, with the
+summary computed once over every rank's results, after all have written theirs; every rank
+returns the same ``RoundResult``. The labels are those of one process, bit for bit where the
+stages are deterministic (Open3D's Poisson is so only with ``n_threads=1``).
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from mvsself import dist
 from mvsself.data.datamodules import MVSDataModule
 from mvsself.data.dataset import pseudo_label_path
 from mvsself.data.transforms import resize_camera, resize_depth
@@ -100,6 +109,7 @@ class PseudoLabeler:
         progress: bool = True,
     ) -> RoundResult:
         round_dir = Path(round_dir)
+        progress = progress and dist.rank() == 0
         scenes = datamodule.scenes("train")
         light = self._light(datamodule, scenes)
         dataset = datamodule.dataset(
@@ -115,6 +125,7 @@ class PseudoLabeler:
         n_levels = inference_levels(net, datamodule, width, self.inference.n_levels)
         device = next(net.parameters()).device
         names = [s.name for s in scenes]
+        dist.broadcast_module(net)  # every rank infers with rank 0's network (and fingerprints it alike)
 
         infer = StageDir(
             round_dir,
@@ -122,58 +133,81 @@ class PseudoLabeler:
             {**asdict(self.inference), "light": light, "n_levels": n_levels},
             {"weights": weights_fingerprint(net), "scenes": names},
         )
-        log.info("pseudo labels: %d views at %dx%d, %d levels -> %s", len(dataset), width, height, n_levels, round_dir)
+        if dist.rank() == 0:
+            log.info(
+                "pseudo labels: %d views at %dx%d, %d levels -> %s", len(dataset), width, height, n_levels, round_dir
+            )
         autocast = self.inference.autocast
         summaries = {
-            "infer": _run_stage(infer, lambda: infer_depths(net, dataset, infer.path, n_levels, autocast, progress))
+            "infer": _run_stage(
+                infer,
+                list(range(len(dataset))),
+                lambda mine: infer_depths(net, dataset, infer.path, n_levels, autocast, progress, mine),
+                _add_counts,
+            )
         }
 
         filtering = StageDir(
             round_dir, "filter", asdict(self.filter) if self.filter else {"off": True}, {"infer": infer.fingerprint}
         )
 
-        def run_filter() -> dict:
+        def run_filter(mine: list[tuple[int, int]]) -> dict:
+            by_scene: dict[int, list[int]] = {}
+            for i, v in mine:
+                by_scene.setdefault(i, []).append(v)
             counts = [
-                filter_depths(scene, infer.path, filtering.path, self.filter, device)
-                for scene in _bar(scenes, "filter", progress)
+                filter_depths(scenes[i], infer.path, filtering.path, self.filter, device, views)
+                for i, views in _bar(list(by_scene.items()), "filter", progress)
             ]
-            return {"kept_fraction": sum(c["kept"] for c in counts) / max(sum(c["pixels"] for c in counts), 1)}
+            return {"kept": sum(c["kept"] for c in counts), "pixels": sum(c["pixels"] for c in counts)}
 
-        summaries["filter"] = _run_stage(filtering, run_filter)
+        def kept_fraction(parts: list[dict]) -> dict:
+            counts = _add_counts(parts)
+            return {"kept_fraction": counts["kept"] / max(counts["pixels"], 1)}
+
+        view_items = [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
+        summaries["filter"] = _run_stage(filtering, view_items, run_filter, kept_fraction)
 
         mesh_dir, upstream = None, {"filter": filtering.fingerprint}
         if self.surface is not None:
             fuse = StageDir(round_dir, "fuse", asdict(self.fusion), upstream)
             image_set = self.inference.image_set
 
-            def run_fuse() -> dict:
-                for scene in _bar(scenes, "fuse", progress):
+            def run_fuse(mine: list[Scene]) -> dict:
+                for scene in _bar(mine, "fuse", progress):
                     out = fuse.path / f"{scene.name}.ply"
                     if not out.is_file():
                         fuse_scene(scene, infer.path, filtering.path, out, self.fusion, image_set, light)
+                return {}
+
+            def count_points(parts: list[dict]) -> dict:
                 return {"points": sum(ply_vertex_count(fuse.path / f"{n}.ply") for n in names)}
 
-            summaries["fuse"] = _run_stage(fuse, run_fuse)
+            summaries["fuse"] = _run_stage(fuse, scenes, run_fuse, count_points)
             surface = StageDir(round_dir, "surface", asdict(self.surface), {"fuse": fuse.fingerprint})
 
-            def run_surface() -> dict:
+            def run_surface(mine: list[Scene]) -> dict:
                 skipped = {}
-                for scene in _bar(scenes, "surface", progress):
+                for scene in _bar(mine, "surface", progress):
                     out = surface.path / f"{scene.name}.ply"
                     if not out.is_file():
                         result = surface_scene(fuse.path / f"{scene.name}.ply", out, self.surface)
                         if "skipped" in result:
                             skipped[scene.name] = result["skipped"]
-                return {"skipped": skipped}
+                return skipped
 
-            summaries["surface"] = _run_stage(surface, run_surface)
+            def all_skipped(parts: list[dict]) -> dict:
+                skipped = _merge(parts)
+                return {"skipped": {n: skipped[n] for n in names if n in skipped}}
+
+            summaries["surface"] = _run_stage(surface, scenes, run_surface, all_skipped)
             mesh_dir, upstream = surface.path, {"surface": surface.fingerprint}
 
         label_params = {"mlf": self.surface is not None, "training_size": datamodule.training_size()}
         labels = StageDir(round_dir, "labels", label_params, {**upstream, "previous": str(previous_labels)})
 
-        def run_labels() -> dict:
-            sources = {
+        def run_labels(mine: list[Scene]) -> dict:
+            return {
                 scene.name: label_scene(
                     scene,
                     cameras[scene.name],
@@ -182,11 +216,15 @@ class PseudoLabeler:
                     filtering.path,
                     previous_labels,
                 )["source"]
-                for scene in _bar(scenes, "render", progress)
+                for scene in _bar(mine, "render", progress)
             }
-            return {"sources": sources, **self.label_quality(scenes, cameras, labels.path)}
 
-        summaries["render"] = _run_stage(labels, run_labels)
+        def sources_and_quality(parts: list[dict]) -> dict:
+            sources = _merge(parts)
+            # over every scene once all are rendered, in one order: the same sums however the work was shared
+            return {"sources": {n: sources[n] for n in names}, **self.label_quality(scenes, cameras, labels.path)}
+
+        summaries["render"] = _run_stage(labels, scenes, run_labels, sources_and_quality)
 
         metrics = {f"time/{stage}_s": summary["seconds"] for stage, summary in summaries.items()}
         metrics["kept_fraction"] = summaries["filter"]["kept_fraction"]
@@ -234,13 +272,27 @@ class PseudoLabeler:
         return cameras
 
 
-def _run_stage(stage: StageDir, work: Callable[[], dict]) -> dict:
-    """``work()`` unless the stage is complete; its summary (with ``seconds``) either way."""
-    if not stage.begin():
+def _run_stage(stage: StageDir, items: list, work: Callable[[list], dict], summarize: Callable[[list], dict]) -> dict:
+    """Unless ``stage`` is complete, ``work`` on this rank's share of ``items`` (all of them in one
+    process), then ``summarize`` of every rank's ``work`` result; the stage's summary (with
+    ``seconds``) either way, the same on every rank.
+
+    Only rank 0 reads and writes the manifest: it opens the stage (removing stale outputs) while
+    the others wait, and finishes it once every rank's share is written.
+    """
+    if not dist.on_rank_zero(stage.begin):
         start = time.perf_counter()
-        summary = work()
-        stage.finish({**summary, "seconds": time.perf_counter() - start})
-    return stage.summary
+        parts = dist.gather(lambda: work(dist.shard(items)))
+        dist.on_rank_zero(lambda: stage.finish({**summarize(parts), "seconds": time.perf_counter() - start}))
+    return dist.on_rank_zero(lambda: stage.summary)
+
+
+def _add_counts(parts: list[dict]) -> dict:
+    return {key: sum(part[key] for part in parts) for key in parts[0]}
+
+
+def _merge(parts: list[dict]) -> dict:
+    return {key: value for part in parts for key, value in part.items()}
 
 
 def _bar(items: list, what: str, progress: bool):

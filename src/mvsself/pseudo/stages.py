@@ -15,6 +15,7 @@ per item, so a killed round resumes where it stopped. File names, per scene ``S`
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,9 +50,11 @@ def infer_depths(
     n_levels: int | None,
     autocast: str | None = None,
     progress: bool = True,
+    indices: Sequence[int] | None = None,
 ) -> dict:
-    """Depth, confidence and camera of every reference view of ``dataset`` (one light each)."""
-    todo = [i for i, key in enumerate(dataset.keys) if not _inferred(out_dir, dataset, i)]
+    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``."""
+    indices = range(len(dataset.keys)) if indices is None else indices
+    todo = [i for i in indices if not _inferred(out_dir, dataset, i)]
     with inference_mode(net, autocast):
         for i in tqdm(todo, desc=f"infer {len(todo)} views", disable=not progress, leave=False):
             sample = dataset[i]
@@ -69,7 +72,7 @@ def infer_depths(
             write_cam_file(cam_path, camera)
             write_pfm(conf_path, out.confidence[0].float().cpu().numpy())
             write_pfm(depth_path, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
-    return {"views": len(dataset.keys), "inferred": len(todo)}
+    return {"views": len(indices), "inferred": len(todo)}
 
 
 def _inferred(out_dir: Path, dataset: MVSDataset, i: int) -> bool:
@@ -83,12 +86,26 @@ def _load_inferred(folder: Path, scene: str, view: int) -> tuple[np.ndarray, np.
 
 
 def filter_depths(
-    scene: Scene, infer_dir: Path, out_dir: Path, params: ConsistencyFilter | None, device: torch.device
+    scene: Scene,
+    infer_dir: Path,
+    out_dir: Path,
+    params: ConsistencyFilter | None,
+    device: torch.device,
+    views: Sequence[int] | None = None,
 ) -> dict:
-    """Keep the multi-view consistent depths of every view of ``scene`` (``params=None``: keep all)."""
-    views = sorted(scene.pairs)
+    """Keep the multi-view consistent depths of every view of ``scene`` or of ``views`` (``params=None``: keep all).
+
+    Reads the inferred maps of those views and of their neighbours only: a view's result is the
+    same whichever others are filtered with it.
+    """
+    every = sorted(scene.pairs)
+    views = every if views is None else list(views)
+    needed = set(views)
+    if params is not None:
+        for v in views:
+            needed.update(params.neighbours(scene.pairs, v, every))
     maps = {}
-    for v in views:
+    for v in sorted(needed):
         depth, confidence, camera = _load_inferred(infer_dir, scene.name, v)
         maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
     kept_pixels = total = 0

@@ -12,6 +12,7 @@ from pathlib import Path
 import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from mvsself import dist
 from mvsself.io import atomic_write, exclusive_lock
 from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
@@ -59,6 +60,12 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         run_dir = Path(run_dir)
         with open_dict(cfg):
             cfg.paths.output_dir = str(run_dir)
+    if not dist.launched_as_rank_zero():
+        # another rank of a multi-process run: rank 0 holds the folder's lock and writes its files
+        L.seed_everything(cfg.seed, workers=True, verbose=False)
+        metrics: dict = {}
+        TASKS[cfg.task](cfg, run_dir, metrics)
+        return metrics
     with exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
         return _run_locked(cfg, run_dir)
 

@@ -1,0 +1,144 @@
+"""Work shared by the processes of a distributed run; every helper is a no-op in one process.
+
+This module never creates a process group: a launcher does (Lightning's DDP strategy, or a
+caller's ``torch.distributed.init_process_group``). Without one, or with one of a single process,
+``rank() == 0``, ``world_size() == 1``, ``shard(items) == list(items)``, ``gather(fn) == [fn()]``
+and ``on_rank_zero(fn) == fn()``, and no ``torch.distributed`` call is made beyond asking whether
+a group exists.
+
+A step that all ranks take together must not leave the others waiting when one fails: ``gather``
+and ``on_rank_zero`` carry a failure to every rank, which raises too (the failing rank its own
+exception, the others :class:`RankFailed` naming it) instead of hanging at the next collective.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from typing import TypeVar
+
+import torch
+import torch.distributed as td
+from torch import nn
+
+T = TypeVar("T")
+
+
+class RankFailed(RuntimeError):
+    """Another rank failed in a step that all ranks take together."""
+
+
+def is_distributed() -> bool:
+    """Whether a process group of more than one process exists."""
+    return td.is_available() and td.is_initialized() and td.get_world_size() > 1
+
+
+def rank() -> int:
+    return td.get_rank() if is_distributed() else 0
+
+
+def world_size() -> int:
+    return td.get_world_size() if is_distributed() else 1
+
+
+def launched_as_rank_zero(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether the launcher made this process global rank 0, read from the environment before any group exists.
+
+    For what one process of a run must do alone before training starts (the run folder's lock,
+    its config.yaml and metrics.json). torchrun sets ``RANK``; Lightning's own child processes
+    ``LOCAL_RANK`` and ``NODE_RANK``; ``srun`` ``SLURM_PROCID`` (read only in a job of several
+    tasks: an interactive allocation of one task has it too). A plain process is rank 0.
+    """
+    env = os.environ if environ is None else environ
+    if "RANK" in env:
+        return int(env["RANK"]) == 0
+    if int(env.get("SLURM_NTASKS", "1")) > 1 and "SLURM_PROCID" in env:
+        return int(env["SLURM_PROCID"]) == 0
+    if "LOCAL_RANK" in env:
+        return int(env["LOCAL_RANK"]) == 0 and int(env.get("NODE_RANK", env.get("GROUP_RANK", "0"))) == 0
+    return True
+
+
+def shard(items: Sequence[T], part: int | None = None, parts: int | None = None) -> list[T]:
+    """This rank's share of ``items`` (or share ``part`` of ``parts``): a contiguous block; sizes differ by <= 1.
+
+    Contiguous (not strided) so that a rank's views mostly come from the same scenes, whose
+    neighbouring maps it then reads once.
+    """
+    r = rank() if part is None else part
+    n = world_size() if parts is None else parts
+    if not 0 <= r < n:
+        raise ValueError(f"rank {r} outside a world of {n}")
+    size, extra = divmod(len(items), n)
+    start = r * size + min(r, extra)
+    return list(items[start : start + size + (r < extra)])
+
+
+def barrier() -> None:
+    """Wait until every rank is here."""
+    if is_distributed():
+        td.barrier(**_device_ids())
+
+
+def gather(fn: Callable[[], T]) -> list[T]:
+    """``fn()`` on every rank; every rank gets all the results, in rank order (a barrier too)."""
+    if not is_distributed():
+        return [fn()]
+    error, outcome = None, None
+    try:
+        outcome = (None, fn())
+    except Exception as e:
+        error, outcome = e, (f"{type(e).__name__}: {e}", None)
+    everyone: list = [None] * td.get_world_size()
+    td.all_gather_object(everyone, outcome)
+    _raise_failures([failure for failure, _ in everyone], error)
+    return [value for _, value in everyone]
+
+
+def on_rank_zero(fn: Callable[[], T]) -> T:
+    """``fn()`` on rank 0 only; every rank returns its result once rank 0 has it (the others wait)."""
+    if not is_distributed():
+        return fn()
+    error, box = None, [None]
+    if td.get_rank() == 0:
+        try:
+            box = [(None, fn())]
+        except Exception as e:
+            error, box = e, [(f"{type(e).__name__}: {e}", None)]
+    td.broadcast_object_list(box, src=0)
+    failure, value = box[0]
+    _raise_failures([failure], error)
+    return value
+
+
+def broadcast_module(module: nn.Module) -> None:
+    """Copy rank 0's parameters and buffers into ``module`` on every rank, in place.
+
+    DDP keeps parameters equal but each rank updates its own batch-norm statistics (without
+    ``sync_batchnorm``), so ranks that infer pseudo labels would otherwise use slightly
+    different networks; DDP itself broadcasts rank 0's buffers at the next forward anyway.
+    """
+    if not is_distributed():
+        return
+    with torch.no_grad():
+        for tensor in module.state_dict().values():
+            if tensor.is_contiguous():
+                td.broadcast(tensor, src=0)
+            else:
+                dense = tensor.contiguous()
+                td.broadcast(dense, src=0)
+                tensor.copy_(dense)
+
+
+def _raise_failures(failures: list[str | None], own: Exception | None) -> None:
+    if own is not None:
+        raise own
+    named = [f"rank {r}: {failure}" for r, failure in enumerate(failures) if failure is not None]
+    if named:
+        raise RankFailed("; ".join(named))
+
+
+def _device_ids() -> dict:
+    if td.get_backend() == "nccl":
+        return {"device_ids": [torch.cuda.current_device()]}
+    return {}

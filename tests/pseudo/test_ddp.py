@@ -1,0 +1,378 @@
+"""Pseudo-label rounds over two processes (gloo on CPU) give what one process gives.
+
+The two ranks are plain subprocesses with torchrun's environment (``MASTER_ADDR``, ``MASTER_PORT``,
+``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``); each runs this file as a script (``_worker`` below) and
+writes what it saw to a JSON file that the tests read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from mvsself import dist
+from mvsself.data.transforms import resize_depth
+from mvsself.io import read_pfm
+from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
+
+from support import ROOT, tiny_datamodule, tiny_generator
+
+HERE = Path(__file__).resolve().parent
+WORKER_TIMEOUT_S = 240
+
+
+class SceneOracle(nn.Module):
+    """The ground-truth depth of the reference view it finds by its image (the synthetic scenes share their poses)."""
+
+    n_levels = 2
+
+    def __init__(self, datamodule, nan_at: tuple[str, int] | None = None):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(1))
+        dataset = datamodule.dataset("train", n_src_views=2, image_set="train", depth_source="none")
+        self.views = []
+        for i, key in enumerate(dataset.keys):
+            scene = dataset.scenes[key.scene]
+            depth = read_pfm(scene.views[key.ref_view].depth)
+            if nan_at == (scene.name, key.ref_view):
+                depth = np.full_like(depth, np.nan)
+            self.views.append((dataset[i]["images"][0], depth))
+
+    def forward(self, images, intrinsics, extrinsics, depth_min, depth_max, n_levels=None):
+        H, W = images.shape[-2:]
+        distances = [float((image - images[0, 0]).abs().mean()) for image, _ in self.views]
+        depth = torch.from_numpy(resize_depth(self.views[int(np.argmin(distances))][1], (W, H)))[None]
+        return CVPMVSNetOutput([depth], torch.ones_like(depth))
+
+
+def _labeler():
+    from test_round import _labeler as labeler
+
+    from mvsself.recon import PoissonSurface
+
+    # Open3D's Screened Poisson on several threads gives another mesh every run (3 runs, 3 meshes,
+    # even in one process); on one thread it is deterministic, so the files can be compared bit for bit
+    return labeler(surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100, n_threads=1))
+
+
+@pytest.fixture(scope="module")
+def three_scenes(tmp_path_factory):
+    """Three training scenes: two ranks share them 2 + 1 (and the 24 views 12 + 12)."""
+    from mvsself.data.synthetic import generate_dataset
+
+    cfg = tiny_generator(train_scans=[1, 2, 4], val_scans=[], test_scans=[])
+    root = tmp_path_factory.mktemp("three_scenes")
+    generate_dataset(root, cfg, progress=False)
+    return root, cfg
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _launch(job: dict, out: Path, world: int = 2) -> list[dict]:
+    """Run ``_worker(job)`` in ``world`` processes of one gloo group; what each rank reported, in rank order."""
+    port = _free_port()
+    procs = []
+    for rank in range(world):
+        env = {
+            **os.environ,
+            "MASTER_ADDR": "127.0.0.1",
+            "MASTER_PORT": str(port),
+            "RANK": str(rank),
+            "LOCAL_RANK": str(rank),
+            "WORLD_SIZE": str(world),
+            "LOCAL_WORLD_SIZE": str(world),
+            "GROUP_RANK": "0",
+            "TORCHELASTIC_RUN_ID": "mvsself-test",  # Lightning then reads all of it as torchrun's
+            "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "tests"), str(HERE), os.environ.get("PYTHONPATH")])),
+            # two ranks on a small machine: one thread each, as a launcher would set
+            "OMP_NUM_THREADS": "1",
+        }
+        report, log = out / f"rank{rank}.json", out / f"rank{rank}.log"
+        args = [sys.executable, str(Path(__file__)), json.dumps({**job, "report": str(report)})]
+        # output to files, not pipes: a rank blocked on a full pipe would stall the other at a collective
+        with open(log, "w") as sink:
+            procs.append((subprocess.Popen(args, env=env, stdout=sink, stderr=subprocess.STDOUT), report, log))
+    try:
+        for proc, _, _ in procs:
+            proc.wait(timeout=WORKER_TIMEOUT_S)
+    finally:
+        for proc, _, _ in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    for rank, (proc, _, log) in enumerate(procs):
+        assert proc.returncode == 0, f"rank {rank} exited {proc.returncode}:\n{log.read_text()[-4000:]}"
+    return [json.loads(report.read_text()) for _, report, _ in procs]
+
+
+def _without_times(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if "time/" not in k}
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and p.name != "manifest.json"
+    }
+
+
+# ----------------------------------------------------------------------------- the helpers alone
+
+
+def test_shards_are_contiguous_balanced_and_cover_everything_once():
+    items = list(range(10))
+    parts = [dist.shard(items, r, 3) for r in range(3)]
+    assert parts == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9]]
+    assert dist.shard(items[:1], 1, 2) == [] and dist.shard(items[:1], 0, 2) == [0]
+    assert dist.shard(items) == items  # one process: everything
+    with pytest.raises(ValueError, match="outside"):
+        dist.shard(items, 2, 2)
+
+
+def test_helpers_make_no_distributed_call_in_one_process(monkeypatch):
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a collective in a single process")
+
+    for name in ("barrier", "broadcast", "broadcast_object_list", "all_gather_object"):
+        monkeypatch.setattr(torch.distributed, name, forbidden)
+    assert (dist.rank(), dist.world_size(), dist.is_distributed()) == (0, 1, False)
+    assert dist.gather(lambda: 7) == [7] and dist.on_rank_zero(lambda: 8) == 8
+    dist.barrier()
+    dist.broadcast_module(nn.Linear(2, 2))
+    with pytest.raises(KeyError):  # a failure is the caller's own exception, not a RankFailed
+        dist.gather(lambda: {}["missing"])
+
+
+def test_rank_zero_of_a_launch_is_read_from_the_launchers_environment():
+    assert dist.launched_as_rank_zero({})
+    assert not dist.launched_as_rank_zero({"RANK": "3", "LOCAL_RANK": "0"})  # torchrun, second node
+    assert dist.launched_as_rank_zero({"RANK": "0", "LOCAL_RANK": "0"})
+    assert not dist.launched_as_rank_zero({"LOCAL_RANK": "1", "NODE_RANK": "0"})  # Lightning's child process
+    assert not dist.launched_as_rank_zero({"LOCAL_RANK": "0", "NODE_RANK": "1"})
+    assert not dist.launched_as_rank_zero({"SLURM_NTASKS": "8", "SLURM_PROCID": "5"})
+    assert dist.launched_as_rank_zero({"SLURM_NTASKS": "1", "SLURM_PROCID": "5"})  # an interactive allocation
+
+
+# ----------------------------------------------------------------------------- a round on two ranks
+
+
+@pytest.fixture(scope="module")
+def two_ranks(three_scenes, tmp_path_factory):
+    """A round made by two ranks (and rerun, and one that fails on rank 1), next to the same round in one process."""
+    out = tmp_path_factory.mktemp("ddp_round")
+    shared = out / "sharded" / "round1"
+    # stale leftovers (no manifest) in rank 1's share, which it would skip as done: rank 0 must
+    # remove them before any rank looks
+    for name in ("infer/scan4/00000003_depth.pfm", "labels/scan4/00000003.pfm"):
+        (shared / name).parent.mkdir(parents=True)
+        (shared / name).write_bytes(b"stale")
+    reports = _launch({"mode": "round", "data": str(three_scenes[0]), "out": str(shared)}, out)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a collective in a single process")
+
+    dm = tiny_datamodule(three_scenes)
+    with pytest.MonkeyPatch.context() as patch:
+        for name in ("barrier", "broadcast", "broadcast_object_list", "all_gather_object"):
+            patch.setattr(torch.distributed, name, forbidden)
+        single = _labeler().run(SceneOracle(dm), dm, out / "single" / "round1", progress=False)
+    return reports, single, shared, out / "single" / "round1"
+
+
+def test_two_ranks_make_the_labels_and_metrics_of_one_process(two_ranks):
+    reports, single, shared, alone = two_ranks
+    for report in reports:
+        assert report["labels_dir"] == str(shared / "labels")
+        assert _without_times(report["metrics"]) == _without_times(single.metrics)
+    assert reports[0]["metrics"] == reports[1]["metrics"]  # times too: rank 0's, broadcast
+    assert single.metrics["coverage"] > 0.8
+    # bit-identical files, every stage
+    for stage in ("infer", "filter", "fuse", "surface", "labels"):
+        sharded, one = _files(shared / stage), _files(alone / stage)
+        assert sharded.keys() == one.keys(), stage
+        assert all(sharded[name] == one[name] for name in one), stage
+        manifest = json.loads((shared / stage / "manifest.json").read_text())
+        expected = json.loads((alone / stage / "manifest.json").read_text())
+        # rank 1 started from other weights: equal fingerprints say it inferred with rank 0's
+        assert manifest["fingerprint"] == expected["fingerprint"], stage
+        manifest["summary"].pop("seconds"), expected["summary"].pop("seconds")
+        assert manifest["summary"] == expected["summary"], stage
+    assert len(_files(shared / "labels")) == 24
+
+
+def test_each_rank_does_its_own_share_and_only_rank_zero_writes_manifests(two_ranks):
+    reports = two_ranks[0]
+    inferred = [set(r["work"]["infer"]) for r in reports]
+    assert inferred[0].isdisjoint(inferred[1]) and inferred[0] | inferred[1] == set(range(24))
+    assert [len(r["work"]["filter"]) for r in reports] == [12, 12]
+    for stage in ("fuse", "surface", "render"):
+        assert [sorted(r["work"][stage]) for r in reports] == [["scan1", "scan2"], ["scan4"]], stage
+    assert reports[0]["manifest_writes"] == 10 and reports[1]["manifest_writes"] == 0  # 5 stages x begin, finish
+
+
+def test_a_finished_round_reruns_without_work_on_every_rank(two_ranks):
+    for report in two_ranks[0]:
+        assert report["rerun"]["work"] == {} and report["rerun"]["manifest_writes"] == 0
+        assert report["rerun"]["metrics"] == report["metrics"]
+
+
+def test_a_failure_on_one_rank_stops_both_instead_of_hanging(two_ranks):
+    reports = two_ranks[0]
+    assert reports[1]["failure"].startswith("FloatingPointError: scan4 view 7")
+    assert reports[0]["failure"].startswith("RankFailed: rank 1: FloatingPointError: scan4 view 7")
+
+
+# ----------------------------------------------------------------------------- Lightning DDP
+
+
+TINY_SELF_TRAIN = [
+    "task=self_train",
+    "trainer=ddp",
+    "trainer.accelerator=cpu",
+    "trainer.devices=2",
+    "trainer.sync_batchnorm=false",
+    "+trainer.limit_val_batches=1",
+    "model.n_planes=8",
+    "model.feature_channels=[8,8]",
+    "model.regularizer_channels=[4,4,4]",
+    "pseudo.rounds=2",
+    "pseudo.batches_per_epoch=2",
+    # an untrained network: a loose filter, so that a surface and labels come out of it
+    "pseudo.r_max=50",
+    "pseudo.n_min=0",
+    "pseudo.callback.labeler.surface.depth=6",
+    "pseudo.callback.labeler.surface.min_points=10",
+    "pseudo.callback.progress=false",
+    "callbacks.progress_bar.refresh_rate=0",
+]
+
+
+def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
+    """``trainer=ddp`` on CPU (gloo) under torchrun's environment: both ranks make both rounds together."""
+    from support import generator_overrides
+
+    root, generator = tiny_synthetic
+    overrides = [*TINY_SELF_TRAIN, f"data.root={root}", *generator_overrides(generator), f"paths.output_dir={tmp_path}"]
+    reports = _launch({"mode": "fit", "overrides": overrides, "run_dir": str(tmp_path)}, tmp_path)
+    seen = [(r["global_rank"], r["world_size"], r["strategy"]) for r in reports]
+    assert seen == [(0, 2, "DDPStrategy"), (1, 2, "DDPStrategy")]
+    assert reports[0]["backend"] == "gloo"
+    for report in reports:
+        assert report["pseudo_dir"] == str(tmp_path / "pseudo" / "round2" / "labels")
+        assert report["pseudo"] == reports[0]["pseudo"]  # every rank the same labels and round metrics
+        assert report["steps"] == 4  # 2 batches of its own share per epoch, 2 epochs
+    assert reports[0]["pseudo"]["pseudo/iter1/coverage"] > 0 and reports[0]["pseudo"]["pseudo/iter2/coverage"] > 0
+    for name in ("iter1.ckpt", "iter2.ckpt", "self-last.ckpt"):
+        assert (tmp_path / "checkpoints" / name).is_file(), name
+    labels = sorted((tmp_path / "pseudo" / "round2" / "labels" / "scan1").glob("*.pfm"))
+    assert len(labels) == 8
+
+
+# ----------------------------------------------------------------------------- the worker
+
+
+def _fit(job: dict) -> dict:
+    import lightning as L
+    from hydra import compose, initialize_config_dir
+
+    from mvsself.tasks import self_train as task
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=job["overrides"])
+    built = {}
+    build_trainer = task.build_trainer
+
+    def keep(*args, **kwargs):
+        built["trainer"] = build_trainer(*args, **kwargs)
+        return built["trainer"]
+
+    task.build_trainer = keep
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    metrics: dict = {}
+    # the task alone: run_task's run-folder lock admits one process of a run (see the reply of this change)
+    task.self_train(cfg, Path(job["run_dir"]), metrics)
+    trainer = built["trainer"]
+    return {
+        "global_rank": trainer.global_rank,
+        "world_size": trainer.world_size,
+        "strategy": type(trainer.strategy).__name__,
+        "backend": torch.distributed.get_backend(),
+        "pseudo_dir": trainer.datamodule.pseudo_dir,
+        "pseudo": _without_times({k: v for k, v in metrics.items() if k.startswith("pseudo/")}),
+        "steps": trainer.global_step,
+    }
+
+
+def _worker(job: dict) -> None:
+    import torch.distributed as td
+
+    from mvsself.pseudo import labeler as labeler_module
+    from mvsself.pseudo.manifest import StageDir
+
+    if job["mode"] == "fit":
+        Path(job["report"]).write_text(json.dumps(_fit(job), default=str))
+        return
+    td.init_process_group("gloo")  # env://, as torchrun leaves it
+    rank = td.get_rank()
+    work: dict[str, list] = {}
+    writes = [0]
+
+    def recording(stage, fn, what):
+        def wrapped(*args, **kwargs):
+            work.setdefault(stage, []).extend(what(*args, **kwargs))
+            return fn(*args, **kwargs)
+
+        return wrapped
+
+    module = labeler_module
+    module.infer_depths = recording("infer", module.infer_depths, lambda *a, **k: a[6])
+    module.filter_depths = recording("filter", module.filter_depths, lambda *a, **k: [(a[0].name, v) for v in a[5]])
+    module.fuse_scene = recording("fuse", module.fuse_scene, lambda *a, **k: [a[0].name])
+    module.surface_scene = recording("surface", module.surface_scene, lambda *a, **k: [Path(a[0]).stem])
+    module.label_scene = recording("render", module.label_scene, lambda *a, **k: [a[0].name])
+    write = StageDir._write
+
+    def counted(self, *args, **kwargs):
+        writes[0] += 1
+        return write(self, *args, **kwargs)
+
+    StageDir._write = counted
+
+    dm = tiny_datamodule((job["data"], tiny_generator(train_scans=[1, 2, 4], val_scans=[], test_scans=[])))
+    report: dict = {}
+    if job["mode"] == "round":
+        net = SceneOracle(dm)
+        with torch.no_grad():
+            net.weight += rank  # other weights on rank 1: the round must use rank 0's
+        result = _labeler().run(net, dm, job["out"], progress=False)
+        report.update(
+            labels_dir=str(result.labels_dir), metrics=result.metrics, work=dict(work), manifest_writes=writes[0]
+        )
+        work.clear()
+        writes[0] = 0
+        again = _labeler().run(net, dm, job["out"], progress=False)
+        report["rerun"] = {"metrics": again.metrics, "work": dict(work), "manifest_writes": writes[0]}
+        try:
+            _labeler().run(SceneOracle(dm, nan_at=("scan4", 7)), dm, job["out"] + "_nan", progress=False)
+        except Exception as error:
+            report["failure"] = f"{type(error).__name__}: {error}"
+    Path(job["report"]).write_text(json.dumps(report, default=str))
+    td.destroy_process_group()
+
+
+if __name__ == "__main__":
+    _worker(json.loads(sys.argv[1]))

@@ -1,0 +1,66 @@
+"""trainer=ddp builds a DDP trainer (gloo on CPU); the SLURM launcher preset needs its plugin only when chosen."""
+
+import importlib.util
+from datetime import timedelta
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.plugins import Plugins
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from support import ROOT
+
+
+def _has_submitit() -> bool:
+    try:
+        return importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is not None
+    except ModuleNotFoundError:  # no hydra_plugins namespace at all
+        return False
+
+
+HAS_SUBMITIT = _has_submitit()
+
+
+def _compose(overrides=(), hydra=False):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides), return_hydra_config=hydra)
+
+
+def test_ddp_trainer_on_cpu_is_ddp_over_gloo(tmp_path):
+    from lightning.pytorch.strategies import DDPStrategy
+
+    cfg = _compose(["trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false"])
+    trainer = instantiate(cfg.trainer, default_root_dir=str(tmp_path), logger=False)
+    assert isinstance(trainer.strategy, DDPStrategy)
+    assert trainer.num_devices == 2 and trainer.num_nodes == 1
+    assert trainer.strategy._get_process_group_backend() == "gloo"
+    assert trainer.strategy._timeout == timedelta(minutes=120)
+
+
+def test_ddp_trainer_syncs_the_models_batch_norms_by_default():
+    from torch import nn
+
+    cfg = _compose(["trainer=ddp"])
+    assert cfg.trainer.sync_batchnorm is True and cfg.trainer.accelerator == "gpu"
+    net = instantiate(cfg.model)
+    assert any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in net.modules())
+
+
+@pytest.mark.skipif(HAS_SUBMITIT, reason="hydra-submitit-launcher is installed")
+def test_the_slurm_preset_needs_its_plugin_only_when_chosen():
+    cfg = _compose(hydra=True)
+    assert "submitit" not in OmegaConf.to_yaml(cfg.hydra.launcher)
+    with pytest.raises(Exception, match="submitit_slurm"):
+        _compose(["hydra/launcher=slurm"], hydra=True)
+
+
+@pytest.mark.skipif(not HAS_SUBMITIT, reason="needs the cluster extra: pip install -e '.[cluster]'")
+def test_the_slurm_preset_builds_the_submitit_launcher():
+    Plugins.instance()  # discovers the plugin, which registers hydra/launcher/submitit_slurm
+    cfg = _compose(["hydra/launcher=slurm", "trainer=ddp", "trainer.num_nodes=2"], hydra=True)
+    launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True)
+    assert launcher["_target_"].endswith("SlurmLauncher")
+    assert (launcher["nodes"], launcher["tasks_per_node"]) == (2, launcher["gpus_per_node"])
+    assert instantiate(cfg.hydra.launcher).params["timeout_min"] == launcher["timeout_min"]
+    assert _compose(["hydra/launcher=slurm"], hydra=True).hydra.launcher.nodes == 1  # trainer=cpu has no num_nodes
