@@ -9,6 +9,11 @@ step, 10.4 s per inference):
   (MVSNet test layout: ``cams/{id:08d}_cam.txt``, ``images/{id:08d}.png``, ``pair.txt``).
 * ``hr`` (``--hr``): inference at 1600x1200, 5 levels, 4 sources (the DTU images upsampled, K
   scaled accordingly), for peak memory at HRR resolution.
+* ``sizes`` (``--only sizes``): inference over resolutions x levels, one row per ``WxH/L`` of
+  ``--sizes`` (default ``160x128/2,320x256/3,640x512/4``; ``1600x1200/5`` is opt-in: add it to
+  ``--sizes``, it takes about a minute per call on this CPU), ``--sources`` source views (4), the
+  DTU images resized to each size (K scaled), for every variant asked for. Rows of a megapixel or
+  more are timed once (``--repeats`` is for the small ones).
 
 Variants, side by side in one run (each (workload, variant) in its own fresh process, so that
 memory peaks and allocator state do not leak between them) on the same weights and inputs:
@@ -27,8 +32,11 @@ the kernel. ``--retain-heap`` runs the children with
 ``GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=<64 GiB>`` (freed memory stays in
 the process and is reused) to show the effect; it is an environment setting, not part of the model.
 
-    python bench/bench_backbone.py [--repeats 3] [--only train,infer] [--variants default,compat,plain]
-        [--hr] [--bf16] [--threads N] [--retain-heap] [--device cpu]
+    python bench/bench_backbone.py [--repeats 3] [--only train,infer,sizes] [--variants default,compat,plain]
+        [--hr] [--bf16] [--sizes 160x128/2,320x256/3,640x512/4,1600x1200/5] [--sources 4]
+        [--threads N] [--retain-heap] [--device cpu] [--quick]
+
+``--quick``: the ``sizes`` rows 160x128/2 and 320x256/3 only, default, compat and bf16, one repeat.
 """
 
 from __future__ import annotations
@@ -177,6 +185,26 @@ VARIANTS = {
     "bf16": {"conv_autocast": "bfloat16"},
 }
 WORKLOADS = {"train": "train 160x128 L2 N2", "infer": "infer 640x480 L4 N4", "hr": "infer 1600x1200 L5 N4"}
+DEFAULT_SIZES = "160x128/2,320x256/3,640x512/4"
+QUICK_SIZES = "160x128/2,320x256/3"
+LARGE = 1_000_000  # pixels: rows this big are timed once
+
+
+def parse_size(spec: str) -> tuple[int, int, int]:
+    """``"640x512/4"`` -> (width, height, levels)."""
+    try:
+        size, levels = spec.split("/")
+        width, height = size.lower().split("x")
+        return int(width), int(height), int(levels)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a size is WIDTHxHEIGHT/LEVELS, e.g. 640x512/4; got {spec!r}") from None
+
+
+def workload_name(work: str, n_src: int) -> str:
+    if work in WORKLOADS:
+        return WORKLOADS[work]
+    width, height, levels = parse_size(work)
+    return f"infer {width}x{height} L{levels} N{n_src}"
 
 
 def train_step_fn(model: CVPMVSNet, batch: dict[str, torch.Tensor], target: list[torch.Tensor]):
@@ -209,7 +237,7 @@ def run_child(args: argparse.Namespace) -> None:
     model = CVPMVSNet(**VARIANTS[name])
     model.load_state_dict(weights)
     model = model.to(device).train(work == "train")
-    views = load_views(args.data, ref=0, n_src=4)
+    views = load_views(args.data, ref=0, n_src=max(4, args.sources))
     depth = None
     if work == "train":
         small = {k: v[:, :3] if k in ("images", "intrinsics", "extrinsics") else v for k, v in views.items()}
@@ -217,20 +245,36 @@ def run_child(args: argparse.Namespace) -> None:
         target = [torch.full((1, 128 // 2**lv, 160 // 2**lv), 650.0, device=device) for lv in range(2)]
         times, cpu, peak = measure(train_step_fn(model, small, target), device, args.repeats)
     else:
-        height, width, levels = (480, 640, 4) if work == "infer" else (1200, 1600, 5)
+        if work in WORKLOADS:
+            (height, width, levels), n = (480, 640, 4) if work == "infer" else (1200, 1600, 5), 5
+        else:
+            (width, height, levels), n = parse_size(work), 1 + args.sources
+        views = {k: v[:, :n] if k in ("images", "intrinsics", "extrinsics") else v for k, v in views.items()}
         batch = {k: v.to(device) for k, v in resize(views, height, width).items()}
         fn = infer_fn(model, batch, levels)
-        times, cpu, peak = measure(fn, device, args.repeats if work == "infer" else 1)
+        times, cpu, peak = measure(fn, device, args.repeats if work != "hr" and width * height < LARGE else 1)
         depth = fn().cpu()
     torch.save({"times": times, "cpu": cpu, "peak": peak, "depth": depth}, out_path)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--data", type=Path, default=DATA)
-    parser.add_argument("--only", default="train,infer", help=f"comma-separated workloads of {sorted(WORKLOADS)}")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls after the first (measured) one")
+    parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument("--data", type=Path, default=DATA, help="a scene in the MVSNet test layout (DTU scan 24)")
+    parser.add_argument(
+        "--only", default="train,infer", help=f"comma-separated workloads of {[*sorted(WORKLOADS), 'sizes']}"
+    )
+    parser.add_argument(
+        "--sizes",
+        default=None,
+        help=f"rows of the sizes workload, comma-separated WxH/LEVELS (default {DEFAULT_SIZES}); adds the sizes "
+        "workload (instead of train,infer if --only is not given)",
+    )
+    parser.add_argument("--sources", type=int, default=4, help="source views of the sizes rows")
+    parser.add_argument(
+        "--quick", action="store_true", help=f"sizes {QUICK_SIZES} only; default, compat, bf16; one repeat"
+    )
     parser.add_argument("--variants", default="default,compat,plain", help=f"comma-separated, of {sorted(VARIANTS)}")
     parser.add_argument("--hr", action="store_true", help="add the 1600x1200 workload (default variant only)")
     parser.add_argument("--bf16", action="store_true", help="add the conv_autocast='bfloat16' variant")
@@ -238,6 +282,12 @@ def main() -> None:
     parser.add_argument("--retain-heap", action="store_true", help="run with glibc keeping freed memory")
     parser.add_argument("--child", nargs=3, metavar=("WORKLOAD", "VARIANT", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.quick:
+        args.repeats, args.only, args.bf16 = 1, "sizes", True
+        args.variants = "default,compat"
+        args.sizes = args.sizes or QUICK_SIZES
+    if args.sizes and "sizes" not in args.only.split(","):
+        args.only = "sizes" if args.only == parser.get_default("only") else f"{args.only},sizes"
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.child:
@@ -252,15 +302,28 @@ def main() -> None:
         f"GLIBC_TUNABLES={env.get('GLIBC_TUNABLES', '')!r}, load average {os.getloadavg()[0]:.2f}"
     )
     names = args.variants.split(",") + (["bf16"] if args.bf16 and "bf16" not in args.variants else [])
-    jobs = [(w, n) for w in args.only.split(",") for n in names]
+    works = []
+    for work in args.only.split(","):
+        if work == "sizes":
+            works += (args.sizes or DEFAULT_SIZES).split(",")
+        elif work in WORKLOADS:
+            works.append(work)
+        else:
+            parser.error(f"unknown workload {work!r}; expected some of {[*sorted(WORKLOADS), 'sizes']}")
+    for work in works:
+        try:
+            workload_name(work, args.sources)  # fail here, not in a child
+        except argparse.ArgumentTypeError as error:
+            parser.error(str(error))
+    jobs = [(w, n) for w in works for n in names]
     if args.hr:
         jobs.append(("hr", "default"))
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for work, name in jobs:
-            out = Path(tmp) / f"{work}-{name}.pt"
+            out = Path(tmp) / f"{work.replace('/', 'L')}-{name}.pt"
             cmd = [sys.executable, __file__, "--child", work, name, str(out), "--repeats", str(args.repeats)]
-            cmd += ["--device", args.device, "--data", str(args.data)]
+            cmd += ["--device", args.device, "--data", str(args.data), "--sources", str(args.sources)]
             cmd += ["--threads", str(args.threads)] if args.threads else []
             subprocess.run(cmd, env=env, check=True)
             results[(work, name)] = torch.load(out, weights_only=True)
@@ -269,15 +332,17 @@ def main() -> None:
         f"\n{'workload':24s} {'variant':8s} {'wall med s':>10s} {'wall min s':>10s} {'cpu min s':>9s} {'peak MiB':>9s}"
     )
     for (work, name), r in results.items():
+        label = workload_name(work, args.sources)
         print(
-            f"{WORKLOADS[work]:24s} {name:8s} {statistics.median(r['times']):10.3f} {min(r['times']):10.3f} "
+            f"{label:24s} {name:8s} {statistics.median(r['times']):10.3f} {min(r['times']):10.3f} "
             f"{min(r['cpu']):9.2f} {r['peak'] / 2**20:9.0f}"
         )
     for (work, name), r in results.items():
         ref = results.get((work, "default"), {}).get("depth")
         if r["depth"] is not None and ref is not None and name != "default":
             diff = (r["depth"] - ref).abs()
-            print(f"{WORKLOADS[work]}: {name} vs default depth |diff| mean {diff.mean():.4f}, max {diff.max():.4f}")
+            label = workload_name(work, args.sources)
+            print(f"{label}: {name} vs default depth |diff| mean {diff.mean():.4f}, max {diff.max():.4f}")
 
 
 if __name__ == "__main__":
