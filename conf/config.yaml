@@ -12,9 +12,10 @@ defaults:
   - callbacks: default
   - logger: csv
   - hydra: default
+  # this file's own values below, then a preset's and a sweep's over them
+  - _self_
   - experiment: null
   - sweep: null
-  - _self_
 
 # generate | train_unsup | self_train | pseudo | eval | pipeline | summary
 task: pipeline

@@ -1,0 +1,6 @@
+# @package _global_
+# Filtering off: every inferred depth is kept.
+pseudo:
+  callback:
+    labeler:
+      filter: null
