@@ -7,6 +7,12 @@ import re
 from pathlib import Path
 
 import numpy as np
+import torch
+from torch import nn
+
+from mvsself.data.transforms import resize_depth
+from mvsself.io import read_pfm
+from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
@@ -81,3 +87,44 @@ def tiny_datamodule(tiny_synthetic):
         depth_source={"train": "none", "val": "gt", "test": "gt"},
         lights={"test": [generator.test_light]},
     )
+
+
+def copy_as_test_layout(tiny_synthetic, dest: Path) -> Path:
+    """The tiny synthetic training scan ``scan1`` rewritten in the MVSNet test layout under ``dest``,
+    with all-object masks (light 0 only)."""
+    import shutil
+
+    from mvsself.data.layouts import DTUTrainingLayout
+    from mvsself.io import read_pair_file, write_image, write_pair_file
+
+    root, generator = tiny_synthetic
+    layout = DTUTrainingLayout()
+    pairs = read_pair_file(layout.path(root, "pairs", "scan1"))
+    for folder in ("cams", "images", "masks"):
+        (dest / "scan1" / folder).mkdir(parents=True, exist_ok=True)
+    width, height = generator.image_size
+    for v in pairs:
+        shutil.copy(layout.path(root, "cams", "scan1", v), dest / f"scan1/cams/{v:08d}_cam.txt")
+        shutil.copy(layout.path(root, "image", "scan1", v, 0), dest / f"scan1/images/{v:08d}.png")
+        write_image(dest / f"scan1/masks/{v:08d}.png", np.ones((height, width), bool))
+    write_pair_file(dest / "scan1/pair.txt", pairs)
+    return dest
+
+
+class OracleNet(nn.Module):
+    """Returns the ground-truth depth of the reference view it recognises by its extrinsics."""
+
+    n_levels = 2
+
+    def __init__(self, scene, noise: float = 0.0):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(1))
+        self.noise = noise
+        self.views = [(torch.from_numpy(v.camera.cam_T_world).float(), read_pfm(v.depth)) for v in scene.views.values()]
+
+    def forward(self, images, intrinsics, extrinsics, depth_min, depth_max, n_levels=None):
+        H, W = images.shape[-2:]
+        distances = [float((T - extrinsics[0, 0]).abs().sum()) for T, _ in self.views]
+        depth = resize_depth(self.views[int(np.argmin(distances))][1], (W, H))
+        depth = torch.from_numpy(depth)[None] + self.noise
+        return CVPMVSNetOutput([depth], torch.ones_like(depth))

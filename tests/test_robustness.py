@@ -1,15 +1,20 @@
-"""Bad situations get a clear error or a safe recovery: busy or unwritable run folders, non-finite losses."""
+"""Bad situations get a clear error or a safe recovery: busy or unwritable run folders, non-finite losses,
+object masks that do not fit their images."""
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from mvsself.io import exclusive_lock
+from mvsself.data.layouts import parse_test_layout_scene
+from mvsself.eval.fusion import ViewPrediction
+from mvsself.io import MVSFormatError, exclusive_lock, write_image
 from mvsself.models import CVPMVSNet
 from mvsself.systems import PseudoSupervisedMVSModule
 from mvsself.tasks import run_task
+from mvsself.tasks.evaluate import scene_masks
 
-from support import ROOT
+from support import ROOT, copy_as_test_layout
 
 
 def _cfg(*overrides):
@@ -47,3 +52,21 @@ def test_non_finite_loss_raises_naming_the_batch_or_is_skipped():
     assert skipping.checked_total({"total": torch.tensor(1.5)}, _batch()) == 1.5
     with pytest.raises(ValueError, match="on_nonfinite"):
         PseudoSupervisedMVSModule(net, optimizer=torch.optim.Adam, on_nonfinite="ignore")
+
+
+def test_object_masks_are_checked_against_their_images(tiny_synthetic, tmp_path):
+    root = copy_as_test_layout(tiny_synthetic, tmp_path / "test_layout")
+    scene = parse_test_layout_scene(root, "scan1")
+    views = {
+        v: ViewPrediction(np.ones((24, 32), np.float32), np.ones((24, 32)), np.eye(3), np.eye(4), np.zeros((24, 32, 3)))
+        for v in (0, 1)
+    }
+    masks = scene_masks(scene, views)
+    assert masks[0].shape == (24, 32) and masks[0].all()  # resized to the predictions
+    bad = root / "scan1/masks/00000001.png"
+    write_image(bad, np.ones((10, 12), bool))
+    with pytest.raises(MVSFormatError, match="image is 12x10, expected 64x48") as info:
+        scene_masks(scene, views)
+    assert str(bad) in str(info.value)
+    bad.unlink()
+    assert scene_masks(parse_test_layout_scene(root, "scan1"), views) is None  # mask measures are skipped

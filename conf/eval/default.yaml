@@ -17,3 +17,15 @@ fusion:
 pcd_thresholds: [0.5, 2.0]
 reduce_spacing: 0.2
 max_dist: 20.0
+# Test images at this (width, height) instead of the data's image_size (null), e.g. [640, 480]
+# to test at full size a model trained at 160x120.
+image_size: null
+# Measures without ground truth on every test scan (eval/gt_free.py): geometric consistency,
+# photometric re-projection error over each view's best `photo_sources` sources, and agreement
+# of the fused cloud with the object masks where the scan has masks.
+photo_sources: 4
+# Pictures of each fused cloud seen from these views' cameras (indices into the sorted test views).
+cloud_views: [0]
+cloud_radius: 1
+# Tanks and Temples scans with ground truth (data.eval_root): dTau (null = the scene's own).
+tanks_threshold: null

@@ -21,8 +21,9 @@ reference_compat: false
 pad_mode: replicate
 # Speed-only execution choices (channels-last, CPU layout fix, folded batch norm in eval).
 fast_kernels: true
-# Autocast the convolutions: null (fp32, the code's default), a dtype name (bfloat16), or auto:
-# bfloat16 on CPUs with native bf16 units (AMX / AVX512-BF16: ~1.8x faster training, ~3x faster
-# inference, the same accuracy on the built-in data: held-out 6.24 vs 6.30 mm, but not bit-reproducible
-# run to run: use null for that), fp32 elsewhere (GPUs).
-conv_autocast: auto
+# Autocast the convolutions while training: null (fp32), a dtype name (bfloat16), or auto
+# (bfloat16 on CPUs with native bf16 units, AMX / AVX512-BF16, fp32 elsewhere). fp32 by default
+# because bf16 *training* is not bit-reproducible run to run on such CPUs (its first backward
+# passes vary), while bf16 *inference* is: pseudo-label inference and evaluation use auto
+# (pseudo.callback.labeler.inference.autocast, eval.autocast). auto here trains ~1.8x faster.
+conv_autocast: null

@@ -58,3 +58,6 @@ callback:
       samples_per_node: 1.5
       linear_fit: false
       min_points: 100
+      # Open3D's multi-threaded Poisson builds a slightly different mesh every run; one thread makes
+      # the labels (and so the whole pipeline) reproducible. -1: every core, faster, not reproducible.
+      n_threads: 1

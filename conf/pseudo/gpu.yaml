@@ -17,3 +17,5 @@ callback:
       autocast: null
     surface:
       depth: 11
+      # every core: single-threaded Poisson at depth 11 takes minutes a scan (not bit-reproducible)
+      n_threads: -1

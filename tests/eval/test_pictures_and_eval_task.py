@@ -47,7 +47,10 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     assert depth.shape == (96, 128) and (depth > 0).all()
     assert read_image(maps / "00000000_error.png").shape == (96, 128, 3)
     assert (run_dir / "eval" / "scan2.ply").is_file()
-    assert "| eval |" in (run_dir / "report.md").read_text()
+    assert 0 < saved["gt_free/consistent"] <= 1 and 0 < saved["gt_free/photo_err"] < 1
+    assert read_image(run_dir / "eval" / "scan2_cloud_00000000.png").shape == (96, 2 * 128, 3)
+    report = (run_dir / "report.md").read_text()
+    assert "| eval |" in report and "## Without ground truth" in report and "scan2_cloud_00000000.png" in report
 
 
 def test_eval_needs_a_checkpoint(tmp_path):

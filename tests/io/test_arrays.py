@@ -89,6 +89,15 @@ def test_ply_round_trip_binary_and_ascii(tmp_path):
     (tmp_path / "n.ply").write_text("hello")
     with pytest.raises(MVSFormatError, match="not a PLY"):
         read_ply(tmp_path / "n.ply")
+    (tmp_path / "e.ply").write_text(ascii_ply.replace("element vertex 2", "element vertex two"))
+    with pytest.raises(MVSFormatError, match="expected 'element <name> <count>'") as info:
+        read_ply(tmp_path / "e.ply")
+    assert info.value.line == 3 and str(tmp_path / "e.ply") in str(info.value)
+    (tmp_path / "p.ply").write_text(ascii_ply.replace("property float z", "property float"))
+    with pytest.raises(MVSFormatError, match="expected 'property <type> <name>'"):
+        read_ply(tmp_path / "p.ply")
+    with pytest.raises(MVSFormatError, match="does not exist"):
+        read_ply(tmp_path / "missing.ply")
 
 
 def test_dtu_mat_files_round_trip(tmp_path):

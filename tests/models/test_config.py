@@ -16,9 +16,8 @@ def _normalise(value):
     return list(value) if isinstance(value, tuple | list) else value
 
 
-# The one deliberate difference: the code's default is exact fp32; the config runs bf16 convolutions
-# where the CPU has native bf16 units (speed only; the same accuracy, measured in the model's config).
-CONFIG_CHOICES = {"conv_autocast": "auto"}
+# Deliberate differences between the config and the code's defaults (none at present).
+CONFIG_CHOICES: dict = {}
 
 
 def test_config_lists_every_constructor_argument_with_the_code_default():

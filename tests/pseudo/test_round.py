@@ -2,36 +2,13 @@
 
 import numpy as np
 import pytest
-import torch
-from torch import nn
 
-from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
-from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.pseudo import Fusion, Inference, PseudoLabeler, stages
 from mvsself.pseudo import labeler as labeler_module
 from mvsself.recon import ConsistencyFilter, PoissonSurface
 
-from support import tiny_datamodule
-
-
-class OracleNet(nn.Module):
-    """Returns the ground-truth depth of the reference view it recognises by its extrinsics."""
-
-    n_levels = 2
-
-    def __init__(self, scene, noise: float = 0.0):
-        super().__init__()
-        self.weight = nn.Parameter(torch.zeros(1))
-        self.noise = noise
-        self.views = [(torch.from_numpy(v.camera.cam_T_world).float(), read_pfm(v.depth)) for v in scene.views.values()]
-
-    def forward(self, images, intrinsics, extrinsics, depth_min, depth_max, n_levels=None):
-        H, W = images.shape[-2:]
-        distances = [float((T - extrinsics[0, 0]).abs().sum()) for T, _ in self.views]
-        depth = resize_depth(self.views[int(np.argmin(distances))][1], (W, H))
-        depth = torch.from_numpy(depth)[None] + self.noise
-        return CVPMVSNetOutput([depth], torch.ones_like(depth))
+from support import OracleNet, tiny_datamodule
 
 
 def _labeler(**overrides):

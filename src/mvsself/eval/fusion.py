@@ -54,20 +54,24 @@ def predict_depths(
     return out
 
 
+def consistent_pixels(
+    views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
+) -> dict[int, np.ndarray]:
+    """``{view: (H, W) bool}``: the pixels whose depth passes ``check`` (none for a view without neighbours)."""
+    maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
+    return {
+        v: check.kept_pixels(v, maps, pairs) if check.neighbours(pairs, v, views) else np.zeros(view.depth.shape, bool)
+        for v, view in views.items()
+    }
+
+
 def fuse_predictions(
     views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
-) -> tuple[PointCloud, float]:
-    """The consistent depths of every view as one cloud, and the kept share of pixels."""
-    maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
-    points, colors, kept_total, pixels = [], [], 0, 0
-    for v, view in views.items():
-        if not check.neighbours(pairs, v, views):
-            continue
-        kept = check.kept_pixels(v, maps, pairs)
-        fused = view_points(view.depth, kept, view.K, view.cam_T_world, view.image)
-        points.append(fused.points)
-        colors.append(fused.colors)
-        kept_total, pixels = kept_total + int(kept.sum()), pixels + kept.size
-    if not points:
-        return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8)), 0.0
-    return PointCloud(np.concatenate(points), np.concatenate(colors)), kept_total / max(pixels, 1)
+) -> tuple[PointCloud, dict[int, np.ndarray]]:
+    """The consistent depths of every view as one coloured cloud, and each view's kept pixels."""
+    kept = consistent_pixels(views, pairs, check)
+    fused = [view_points(view.depth, kept[v], view.K, view.cam_T_world, view.image) for v, view in views.items()]
+    if not fused:
+        return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8)), kept
+    cloud = PointCloud(np.concatenate([f.points for f in fused]), np.concatenate([f.colors for f in fused]))
+    return cloud, kept

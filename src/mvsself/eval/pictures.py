@@ -67,3 +67,49 @@ def curves_picture(
             cv2.circle(canvas, p, 3, colour, -1, cv2.LINE_AA)
         cv2.putText(canvas, name, (width - right + 10, top + 15 * n + 5), font, 0.4, colour, 1, cv2.LINE_AA)
     return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+
+
+def cloud_picture(
+    points_world: np.ndarray,
+    colors: np.ndarray,
+    K: np.ndarray,
+    cam_T_world: np.ndarray,
+    size: tuple[int, int],
+    radius: int = 0,
+) -> np.ndarray:
+    """``(H, W, 3)`` z-buffered splats of a coloured cloud seen by a camera (``size`` = (W, H)).
+
+    Each point covers the ``(2 radius + 1)^2`` pixels around its projection's nearest pixel
+    centre; the nearest point wins a pixel. ``colors`` are uint8 ``(N, 3)``; empty pixels are black.
+    """
+    width, height = size
+    points_cam = points_world @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+    z = points_cam[:, 2]
+    front = z > 0
+    uvw = points_cam[front] @ K.T
+    u, v = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
+    z, rgb = z[front], colors[front]
+    pixels, depths, sources = [], [], []
+    for di, dj in itertools.product(range(-radius, radius + 1), repeat=2):
+        j, i = np.rint(u).astype(np.int64) + dj, np.rint(v).astype(np.int64) + di
+        inside = (j >= 0) & (j < width) & (i >= 0) & (i < height)
+        pixels.append(i[inside] * width + j[inside])
+        depths.append(z[inside])
+        sources.append(np.flatnonzero(inside))
+    pixel, depth, source = np.concatenate(pixels), np.concatenate(depths), np.concatenate(sources)
+    order = np.lexsort((depth, pixel))  # by pixel, nearest first
+    first = np.unique(pixel[order], return_index=True)[1]
+    picture = np.zeros((height * width, 3), np.float32)
+    picture[pixel[order][first]] = rgb[source[order][first]] / 255.0
+    return picture.reshape(height, width, 3)
+
+
+def side_by_side(pictures: list[np.ndarray], labels: list[str]) -> np.ndarray:
+    """Pictures of one height in a row, each labelled in its top-left corner."""
+    panels = []
+    for picture, label in zip(pictures, labels, strict=True):
+        panel = np.ascontiguousarray((np.clip(picture, 0, 1) * 255).astype(np.uint8))
+        cv2.putText(panel, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 2, cv2.LINE_AA)
+        cv2.putText(panel, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        panels.append(panel)
+    return np.concatenate(panels, axis=1).astype(np.float32) / 255

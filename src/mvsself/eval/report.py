@@ -18,31 +18,80 @@ def _fmt(value, percent: bool = False) -> str:
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    """A markdown table without the columns (after the first) that have no value in any row."""
+    keep = [0] + [c for c in range(1, len(header)) if any(row[c] != "–" for row in rows)]
+    header, rows = [header[c] for c in keep], [[row[c] for c in keep] for row in rows]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return lines + ["| " + " | ".join(row) + " |" for row in rows]
 
 
 def _stage_curves(metrics: dict, stages: Sequence[str]):
+    """Errors against ground truth per stage; without ground truth, the GT-free shares in %."""
     names = {"held-out depth abs err": "depth/abs_err", "test depth abs err": "test/depth/abs_err"}
     names |= {"cloud overall": "pcd/overall"}
+    title = "errors per stage (scene units; lower is better)"
+    if not any(f"{s}/{key}" in metrics for s in stages for key in names.values()):
+        names = {label: f"gt_free/{key}" for key, (label, percent) in GT_FREE.items() if percent}
+        title = "without ground truth, per stage (%; higher is better)"
     series = {label: [metrics.get(f"{s}/{key}") for s in stages] for label, key in names.items()}
-    return curves_picture(series, list(stages), "errors per stage (scene units; lower is better)")
+    if title.startswith("without"):
+        series = {k: [None if v is None else 100 * v for v in values] for k, values in series.items()}
+    return curves_picture(series, list(stages), title)
+
+
+GT_FREE = {
+    "consistent": ("consistent pixels", True),
+    "consistent_in_mask": ("consistent in mask", True),
+    "photo_err": ("photometric err", False),
+    "photo_err_in_mask": ("photometric err in mask", False),
+    "mask_inside": ("points inside masks", True),
+    "mask_covered": ("mask covered", True),
+}
+
+
+def _gt_free_table(metrics: dict, stages: Sequence[str]) -> list[str]:
+    present = [k for k in GT_FREE if any(f"{s}/gt_free/{k}" in metrics for s in stages)]
+    if not present:
+        return []
+    lines = [
+        "",
+        "## Without ground truth",
+        "",
+        "Test scans: pixels whose depth more than n_min neighbour views agree with, photometric",
+        "re-projection error (mean |RGB| difference in [0, 1], best source), and the fused cloud",
+        "against the object masks (see `eval/gt_free.py`). Higher is better except the errors.",
+        "",
+    ]
+    rows = [[s, *(_fmt(metrics.get(f"{s}/gt_free/{k}"), GT_FREE[k][1]) for k in present)] for s in stages]
+    return lines + _table(["stage", *(GT_FREE[k][0] for k in present)], rows)
+
+
+def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
+    """Each stage's fused-cloud pictures (written by the evaluation), linked relative to the report."""
+    rows = [(s, sorted(folder.glob("*_cloud_*.png"))) for s, folder in eval_dirs.items()]
+    if not any(pictures for _, pictures in rows):
+        return []
+    lines = ["", "## Fused clouds", "", "Each test scan's fused cloud seen from a test camera, per stage.", ""]
+    for stage, pictures in rows:
+        lines += [f"**{stage}**", ""] + [f"![{stage} {p.stem}]({p.relative_to(run_dir)})" for p in pictures] + [""]
+    return lines
 
 
 def write_pipeline_report(
-    run_dir: Path, metrics: dict, stages: Sequence[str], rounds: int, thresholds: Sequence[float]
+    run_dir: Path,
+    metrics: dict,
+    stages: Sequence[str],
+    rounds: int,
+    thresholds: Sequence[float],
+    eval_dirs: dict[str, Path] | None = None,
 ) -> Path:
+    """``run_dir/report.md``; ``eval_dirs``: each stage's evaluation folder (default ``run_dir/eval/<stage>``)."""
     within = [threshold_name(t) for t in thresholds]
     fscores = sorted({k.split("/", 2)[2] for k in metrics if k.count("/") == 2 and "/pcd/fscore_" in k})
-    lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}", ""]
-    lines += [
-        "## Models per stage",
-        "",
-        "Held-out views (depth, scene units) and test scans (fused cloud, DTU protocol).",
-        "",
-    ]
+    lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}"]
     header = ["stage", "depth abs err", *(f"within {t:g}" for t in thresholds), "test depth abs err"]
     header += ["acc", "comp", "overall", *(f"f-score@{f.split('_', 1)[1]}" for f in fscores or ["fscore_"])]
+    header += ["T&T precision", "T&T recall", "T&T f-score"]
     rows = []
     for stage in stages:
         m = {k[len(stage) + 1 :]: v for k, v in metrics.items() if k.startswith(f"{stage}/")}
@@ -50,8 +99,13 @@ def write_pipeline_report(
         row += [_fmt(m.get("test/depth/abs_err"))]
         row += [_fmt(m.get(f"pcd/{k}")) for k in ("acc", "comp", "overall")]
         row += [_fmt(m.get(f"pcd/{f}" if fscores else "pcd/fscore"), True) for f in fscores or ["fscore"]]
+        row += [_fmt(m.get(f"tnt/{k}"), True) for k in ("precision", "recall", "fscore")]
         rows.append(row)
-    lines += _table(header, rows)
+    table = _table(header, rows)
+    if "|---|---|" in table[1]:  # some stage has a score against ground truth
+        lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
+        lines += ["protocol, or Tanks and Temples where the scans have its ground truth).", "", *table]
+    lines += _gt_free_table(metrics, stages)
     lines += [
         "",
         "## Pseudo labels per round",
@@ -85,6 +139,7 @@ def write_pipeline_report(
     if len(stages) > 1:
         lines += ["", "![metrics per stage](report_stages.png)"]
         write_image(run_dir / "report_stages.png", _stage_curves(metrics, stages))
+    lines += _pictures(run_dir, eval_dirs or {s: run_dir / "eval" / s for s in stages})
     timings = sorted((k, v) for k, v in metrics.items() if "time/" in k and isinstance(v, (int, float)))
     lines += ["", "## Time", ""]
     lines += _table(["stage", "seconds"], [[k.replace("time/", "").removesuffix("_s"), f"{v:.1f}"] for k, v in timings])

@@ -61,10 +61,14 @@ def read_ply(path: str | Path) -> PointCloud:
         if tokens[0] == "format":
             fmt = tokens[1]
         elif tokens[0] == "element":
+            if len(tokens) != 3 or not tokens[2].isdigit():
+                raise MVSFormatError(path, f"expected 'element <name> <count>', got {line.strip()!r}", lineno)
             elements.append((tokens[1], int(tokens[2]), []))
         elif tokens[0] == "property":
             if not elements:
                 raise MVSFormatError(path, "property before any element", lineno)
+            if len(tokens) < 3:
+                raise MVSFormatError(path, f"expected 'property <type> <name>', got {line.strip()!r}", lineno)
             if tokens[1] == "list":
                 elements[-1][2].append((tokens[-1], "list"))
             elif tokens[1] in _PLY_TYPES:

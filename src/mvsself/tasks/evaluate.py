@@ -15,12 +15,16 @@ from mvsself.eval import evaluate_depth
 from mvsself.eval.depth_metrics import DepthMetrics
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
-from mvsself.eval.pictures import confidence_picture, depth_picture, error_picture
+from mvsself.eval.gt_free import consistent_fractions, mask_agreement, resize_mask, scene_photometric_error
+from mvsself.eval.pictures import cloud_picture, confidence_picture, depth_picture, error_picture, side_by_side
 from mvsself.eval.report import write_pipeline_report
-from mvsself.io import write_image, write_pfm, write_ply
+from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
+from mvsself.io import read_mask, write_image, write_pfm, write_ply
+from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
 from mvsself.tasks.stages import held_out_loader, prepare_data
 from mvsself.tasks.train import build_net
+from mvsself.types import Scene
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +44,44 @@ def write_maps(folder: Path, views: dict[int, ViewPrediction], max_error: float)
             write_image(f"{stem}_error.png", error_picture(view.depth, view.gt_depth, max_error))
 
 
+def scene_masks(scene: Scene, views: dict[int, ViewPrediction]) -> dict[int, np.ndarray] | None:
+    """The object masks of the predicted views at the predictions' size, if every view has one."""
+    if not views or any(scene.views[v].mask is None for v in views):
+        return None
+    return {
+        v: resize_mask(read_mask(scene.views[v].mask, scene.views[v].camera.image_size), view.depth.shape)
+        for v, view in views.items()
+    }
+
+
+def gt_free_measures(
+    cloud: PointCloud,
+    kept: dict[int, np.ndarray],
+    views: dict[int, ViewPrediction],
+    pairs: dict,
+    masks: dict[int, np.ndarray] | None,
+    photo_sources: int,
+) -> dict[str, float]:
+    """``eval/gt_free.py``'s measures of one scan: consistency, photometric error, mask agreement."""
+    out = consistent_fractions(kept, masks)
+    out["photo_err"] = scene_photometric_error(views, pairs, photo_sources)
+    if masks is not None:
+        out["photo_err_in_mask"] = scene_photometric_error(views, pairs, photo_sources, masks)
+        out |= mask_agreement(cloud.points, views, masks)
+    return out
+
+
+def write_cloud_pictures(folder: Path, scene: str, cloud: PointCloud, views: dict[int, ViewPrediction], cfg) -> None:
+    """The fused cloud seen from the cameras of ``cfg.cloud_views`` (indices into the sorted views)."""
+    ordered = sorted(views)
+    for index in cfg.cloud_views or []:
+        view = views[ordered[index % len(ordered)]]
+        size = (view.depth.shape[1], view.depth.shape[0])
+        picture = cloud_picture(cloud.points, cloud.colors, view.K, view.cam_T_world, size, cfg.cloud_radius)
+        panel = side_by_side([view.image, picture], ["photo", "fused cloud"])
+        write_image(folder / f"{scene}_cloud_{ordered[index % len(ordered)]:08d}.png", panel)
+
+
 def evaluate_model(
     cfg: DictConfig,
     net: torch.nn.Module,
@@ -48,10 +90,12 @@ def evaluate_model(
     name: str,
     gt_cache: dict[str, DTUGroundTruth] | None = None,
 ) -> dict[str, float]:
-    """``depth/...`` on held-out views, ``test/depth/...`` and ``pcd/...`` (mean over scans) on the test split.
+    """``depth/...`` on held-out views, ``test/depth/...``, ``pcd/...`` and ``gt_free/...`` (means over
+    scans) on the test split.
 
-    Writes one fused cloud per test scan to ``out_dir/{scan}.ply`` and the test views' depth and
-    confidence maps (PFM and PNG, with error PNGs against ground truth) to ``out_dir/maps/{scan}/``.
+    Writes one fused cloud per test scan to ``out_dir/{scan}.ply`` with pictures of it
+    (``{scan}_cloud_<view>.png``), and the test views' depth and confidence maps (PFM and PNG,
+    with error PNGs against ground truth) to ``out_dir/maps/{scan}/``.
     """
     gt_cache = {} if gt_cache is None else gt_cache
     metrics: dict[str, float] = {}
@@ -60,7 +104,7 @@ def evaluate_model(
         metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc=f"{name}: held-out depth"))
     if not datamodule.scenes("test"):
         return metrics
-    dataset = datamodule.dataset("test")
+    dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
     n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
     predictions = predict_depths(
         net, dataset, n_levels, cfg.eval.get("autocast"), desc=f"{name}: test views ({n_levels} levels)"
@@ -68,6 +112,7 @@ def evaluate_model(
     depth_metric = DepthMetrics(cfg.depth_thresholds)
     check = hydra.utils.instantiate(cfg.eval.fusion)
     scores: list[dict[str, float]] = []
+    gt_free: list[dict[str, float]] = []
     for scene in datamodule.scenes("test"):
         views = predictions.get(scene.name, {})
         for view in views.values():
@@ -76,8 +121,17 @@ def evaluate_model(
         write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
         cloud, kept = fuse_predictions(views, scene.pairs, check)
         write_ply(out_dir / f"{scene.name}.ply", cloud)
-        metrics[f"test/{scene.name}/fused_fraction"] = kept
+        write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
+        measures = gt_free_measures(cloud, kept, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
+        metrics |= {f"test/{scene.name}/gt_free/{k}": v for k, v in measures.items()}
+        gt_free.append(measures)
         gt = scene.eval_gt
+        if gt.tanks is not None:
+            tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
+            scene_scores = evaluate_tanks_cloud(cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold)
+            scores.append(scene_scores)
+            log.info("%s %s: T&T f-score %.4f", name, scene.name, scene_scores["tnt/fscore"])
+            continue
         if gt.points is None or gt.obs_mask is None or gt.plane is None:
             continue
         if str(gt.points) not in gt_cache:
@@ -99,9 +153,11 @@ def evaluate_model(
     if depth_metric.update_count:
         metrics.update({f"test/depth/{k}": float(v) for k, v in depth_metric.compute().items()})
     if scores:
-        for key in scores[0]:
-            if not key.startswith("pcd/n_"):
-                metrics[key] = float(np.nanmean([s[key] for s in scores]))
+        for key in sorted({k for s in scores for k in s}):
+            if not key.startswith(("pcd/n_", "tnt/n_")):
+                metrics[key] = float(np.nanmean([s.get(key, np.nan) for s in scores]))
+    for key in sorted({k for m in gt_free for k in m}):
+        metrics[f"gt_free/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in gt_free]))
     return metrics
 
 
@@ -113,4 +169,11 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     net = build_net(cfg)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
     metrics.update(result)
-    write_pipeline_report(run_dir, {f"eval/{k}": v for k, v in result.items()}, ["eval"], 0, cfg.depth_thresholds)
+    write_pipeline_report(
+        run_dir,
+        {f"eval/{k}": v for k, v in result.items()},
+        ["eval"],
+        0,
+        cfg.depth_thresholds,
+        {"eval": run_dir / "eval"},
+    )
