@@ -1,5 +1,7 @@
 """A pseudo-label round over files: known answers from an oracle network, resume, skipped scenes."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,7 +18,7 @@ def _labeler(**overrides):
         inference=Inference(image_set="train", n_src_views=2),
         filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
         fusion=Fusion(knn=12),
-        surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100),
+        surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100, n_threads=1),  # reproducible
     )
     parts.update(overrides)
     return PseudoLabeler(**parts)
@@ -117,3 +119,69 @@ def test_non_finite_network_depths_stop_the_round_before_any_label(tiny_syntheti
     with pytest.raises(FloatingPointError, match="non-finite depths"):
         _labeler().run(net, dm, tmp_path / "r", progress=False)
     assert not (tmp_path / "r" / "labels").exists()
+
+
+def _label_files(round_dir):
+    """The label files a round leaves (not its manifest; not temporary files, which nothing reads)."""
+    return {
+        p.relative_to(round_dir): p.read_bytes()
+        for p in sorted((round_dir / "labels").rglob("*.pfm"))
+        if not p.name.startswith(".")
+    }
+
+
+def test_a_round_killed_at_any_write_resumes_to_the_same_labels(tiny_synthetic, tmp_path, monkeypatch):
+    """Kill the round at the rename of its k-th file (the file's bytes written, not yet in place,
+    as a SIGKILL leaves it), for a k in every stage; the rerun keeps every finished file untouched
+    and ends with the labels of an uninterrupted round, byte for byte."""
+    import os
+
+    dm = tiny_datamodule(tiny_synthetic)
+    net = OracleNet(dm.scenes("train")[0])
+    real_replace = os.replace
+    renamed: list = []
+
+    def counting(src, dst, *args, **kwargs):
+        renamed.append(Path(dst))
+        return real_replace(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(os, "replace", counting)
+    clean_dir = tmp_path / "clean"
+    _labeler().run(net, dm, clean_dir, progress=False)
+    clean = _label_files(clean_dir)
+    stage_of = [p.relative_to(clean_dir).parts[0] for p in renamed if clean_dir in p.parents]
+    # the first write of every stage and one in the middle of each
+    kill_points = sorted({i for s in set(stage_of) for i in (stage_of.index(s), _middle(stage_of, s))})
+    assert {stage_of[i] for i in kill_points} == {"infer", "filter", "fuse", "surface", "labels"}
+
+    for k in kill_points:
+        round_dir = tmp_path / f"killed{k}"
+        calls = []
+
+        def killing(src, dst, *args, calls=calls, k=k, **kwargs):
+            calls.append(dst)
+            if len(calls) == k + 1:
+                raise KeyboardInterrupt(f"killed before renaming {dst}")
+            return real_replace(src, dst, *args, **kwargs)
+
+        monkeypatch.setattr(os, "replace", killing)
+        with pytest.raises(KeyboardInterrupt):
+            _labeler().run(net, dm, round_dir, progress=False)
+        torn = Path(calls[-1])
+        (torn.parent / f".{torn.name}.killed.tmp").write_bytes(b"torn")  # what a SIGKILL leaves behind
+        before = {p: p.stat().st_mtime_ns for p in round_dir.rglob("*") if p.is_file() and p.name != "manifest.json"}
+
+        monkeypatch.setattr(os, "replace", real_replace)
+        _labeler().run(net, dm, round_dir, progress=False)
+        for path, mtime in before.items():
+            assert not path.exists() or path.stat().st_mtime_ns == mtime, (
+                f"kill at {k} ({stage_of[k]}): {path} rewritten"
+            )
+        resumed = _label_files(round_dir)
+        assert resumed.keys() == clean.keys(), f"kill at {k} ({stage_of[k]})"
+        assert all(resumed[p] == clean[p] for p in clean), f"kill at {k} ({stage_of[k]}): other labels"
+
+
+def _middle(stage_of: list, stage: str) -> int:
+    where = [i for i, s in enumerate(stage_of) if s == stage]
+    return where[len(where) // 2]
