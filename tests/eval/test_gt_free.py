@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from mvsself.eval.gt_free import consistent_fractions, mask_agreement, photometric_error, scene_photometric_error
+from mvsself.eval.gt_free import (
+    consistent_fractions,
+    mask_agreement,
+    photometric_error,
+    point_origins,
+    scene_photometric_error,
+)
 from mvsself.eval.pictures import cloud_picture
 
 F, BASELINE, DEPTH, H, W = 100.0, 10.0, 250.0, 24, 32  # disparity f b / d = 4 px exactly
@@ -96,6 +102,35 @@ def test_mask_agreement_of_a_plane_patch():
     assert out == {"mask_inside": 0.5, "mask_covered": 1.0}
     behind = points * np.array([1, 1, -1])  # behind the camera: seen by no view
     assert np.isnan(mask_agreement(behind, {0: view}, {0: exact})["mask_inside"])
+
+
+def test_object_points_are_checked_against_the_other_views_masks():
+    # every pixel of view 0 fused at the plane; its object is rows 8..15, columns 8..23, which view 1
+    # (4 px disparity) sees at columns 4..19
+    views = _rig()
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    points = np.stack([(u - W / 2) * DEPTH / F, (v - H / 2) * DEPTH / F, np.full_like(u, DEPTH)], -1).reshape(-1, 3)
+    kept = {0: np.ones((H, W), bool), 1: np.zeros((H, W), bool)}
+    object_0 = np.zeros((H, W), bool)
+    object_0[8:16, 8:24] = True
+
+    def object_inside(mask_1):
+        masks = {0: object_0, 1: mask_1}
+        origins = point_origins(kept, views, masks)
+        assert origins[0].tolist() == [0] * (H * W) and origins[1].sum() == object_0.sum()
+        return mask_agreement(points, views, masks, origins)["object_inside"]
+
+    seen_there = np.zeros((H, W), bool)
+    seen_there[8:16, 4:20] = True
+    assert object_inside(seen_there) == 1.0
+    left_half = np.zeros((H, W), bool)
+    left_half[8:16, 4:12] = True
+    assert object_inside(left_half) == 0.5
+    # a point's own view does not count: inside view 0's mask, outside view 1's empty one
+    assert object_inside(np.zeros((H, W), bool)) == 0.0
+    # without origins the measure is not computed; mask_inside counts the background points too
+    out = mask_agreement(points, views, {0: object_0, 1: seen_there})
+    assert "object_inside" not in out and out["mask_inside"] < 0.5
 
 
 def test_cloud_picture_keeps_the_nearest_point_and_splats_its_radius():

@@ -11,7 +11,11 @@
   every view whose image a point projects into, that land inside that view's object mask (an
   object point projects inside the silhouette in every view, occluded or not);
   ``mask_covered`` is the share of mask pixels hit by at least one projected point, averaged
-  over views.
+  over views. ``mask_inside`` also counts background the masks leave out (a table, a backdrop),
+  so a model that reconstructs more of it scores lower; ``object_inside`` asks only of the points
+  fused from object pixels (inside their own view's mask) whether they land inside the masks of
+  the *other* views they project into: a wrong depth at the object moves its point off the
+  silhouette elsewhere.
 
 Pixel conventions are :mod:`mvsself.geometry.cameras`' (integer pixel centres; projections
 round to the nearest centre). Everything runs in float32 torch on the CPU unless a device is given.
@@ -114,11 +118,18 @@ def mask_agreement(
     points_world: np.ndarray,
     views: dict,
     masks: dict[int, np.ndarray],
+    origins: tuple[np.ndarray, np.ndarray] | None = None,
     device: str | torch.device = "cpu",
     chunk: int = 4_000_000,
 ) -> dict[str, float]:
-    """``mask_inside`` and ``mask_covered`` (module docstring) of ``points_world`` ``(N, 3)``."""
+    """``mask_inside``, ``mask_covered`` and, given ``origins``, ``object_inside`` (module docstring)
+    of ``points_world`` ``(N, 3)``.
+
+    ``origins``: each point's view ``(N,)`` int and whether its pixel is inside that view's mask
+    ``(N,)`` bool.
+    """
     inside_pairs, seen_pairs, covered = 0, 0, []
+    object_inside, object_seen = 0, 0
     for v, view in views.items():
         mask = torch.from_numpy(masks[v]).to(device)
         height, width = mask.shape
@@ -130,13 +141,33 @@ def mask_agreement(
             uv, z = project(transform_points(cam_T_world, points), K)
             j, i = uv[:, 0].round().long(), uv[:, 1].round().long()
             seen = (z > 0) & (j >= 0) & (j < width) & (i >= 0) & (i < height)
-            flat = i[seen] * width + j[seen]
+            flat = torch.where(seen, i * width + j, 0)
+            lands_inside = seen & mask.view(-1)[flat]
             seen_pairs += int(seen.sum())
-            inside_pairs += int(mask.view(-1)[flat].sum())
-            hit[flat] = True
+            inside_pairs += int(lands_inside.sum())
+            hit[flat[seen]] = True
+            if origins is not None:
+                view_of, from_object = (torch.from_numpy(o[start : start + chunk]).to(device) for o in origins)
+                elsewhere = seen & from_object & (view_of != v)
+                object_seen += int(elsewhere.sum())
+                object_inside += int((elsewhere & lands_inside).sum())
         if mask.any():
             covered.append(float((hit.view(height, width) & mask).sum()) / float(mask.sum()))
-    return {
+    out = {
         "mask_inside": inside_pairs / seen_pairs if seen_pairs else float("nan"),
         "mask_covered": float(np.mean(covered)) if covered else float("nan"),
     }
+    if origins is not None:
+        out["object_inside"] = object_inside / object_seen if object_seen else float("nan")
+    return out
+
+
+def point_origins(
+    kept: dict[int, np.ndarray], views: dict, masks: dict[int, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each fused point's view and whether its pixel is in that view's mask, in the order of
+    :func:`mvsself.eval.fusion.fuse_predictions` (views in order, kept pixels with a depth, row-major)."""
+    keeps = {v: kept[v] & (views[v].depth > 0) for v in views}
+    view_of = np.concatenate([np.full(int(keep.sum()), v) for v, keep in keeps.items()] or [np.zeros(0, int)])
+    from_object = np.concatenate([masks[v][keep] for v, keep in keeps.items()] or [np.zeros(0, bool)])
+    return view_of, from_object

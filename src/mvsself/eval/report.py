@@ -45,6 +45,7 @@ GT_FREE = {
     "photo_err": ("photometric err", False),
     "photo_err_in_mask": ("photometric err in mask", False),
     "mask_inside": ("points inside masks", True),
+    "object_inside": ("object points inside other masks", True),
     "mask_covered": ("mask covered", True),
 }
 

@@ -15,7 +15,13 @@ from mvsself.eval import evaluate_depth
 from mvsself.eval.depth_metrics import DepthMetrics
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
-from mvsself.eval.gt_free import consistent_fractions, mask_agreement, resize_mask, scene_photometric_error
+from mvsself.eval.gt_free import (
+    consistent_fractions,
+    mask_agreement,
+    point_origins,
+    resize_mask,
+    scene_photometric_error,
+)
 from mvsself.eval.pictures import cloud_picture, confidence_picture, depth_picture, error_picture, side_by_side
 from mvsself.eval.report import write_pipeline_report
 from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
@@ -67,7 +73,7 @@ def gt_free_measures(
     out["photo_err"] = scene_photometric_error(views, pairs, photo_sources)
     if masks is not None:
         out["photo_err_in_mask"] = scene_photometric_error(views, pairs, photo_sources, masks)
-        out |= mask_agreement(cloud.points, views, masks)
+        out |= mask_agreement(cloud.points, views, masks, point_origins(kept, views, masks))
     return out
 
 
