@@ -51,6 +51,7 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     assert read_image(run_dir / "eval" / "scan2_cloud_00000000.png").shape == (96, 2 * 128, 3)
     report = (run_dir / "report.md").read_text()
     assert "| eval |" in report and "## Without ground truth" in report and "scan2_cloud_00000000.png" in report
+    assert "## Depth maps" in report and "(eval/maps/scan2/00000000_depth.png)" in report
 
 
 def test_eval_needs_a_checkpoint(tmp_path):

@@ -68,14 +68,27 @@ def _gt_free_table(metrics: dict, stages: Sequence[str]) -> list[str]:
 
 
 def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
-    """Each stage's fused-cloud pictures (written by the evaluation), linked relative to the report."""
-    rows = [(s, sorted(folder.glob("*_cloud_*.png"))) for s, folder in eval_dirs.items()]
-    if not any(pictures for _, pictures in rows):
+    """Each stage's fused-cloud pictures and the depth maps of the same views (written by the
+    evaluation), linked relative to the report."""
+    rows = [(s, folder, sorted(folder.glob("*_cloud_*.png"))) for s, folder in eval_dirs.items()]
+    if not any(pictures for _, _, pictures in rows):
         return []
-    lines = ["", "## Fused clouds", "", "Each test scan's fused cloud seen from a test camera, per stage.", ""]
-    for stage, pictures in rows:
-        lines += [f"**{stage}**", ""] + [f"![{stage} {p.stem}]({p.relative_to(run_dir)})" for p in pictures] + [""]
-    return lines
+    clouds = ["", "## Fused clouds", "", "Each test scan's fused cloud seen from a test camera, per stage.", ""]
+    depths = ["", "## Depth maps", "", "The predicted depth of the same test views, per stage (near: bright).", ""]
+    for stage, folder, pictures in rows:
+        clouds += [f"**{stage}**", ""] + [f"![{stage} {p.stem}]({p.relative_to(run_dir)})" for p in pictures] + [""]
+        maps = [
+            folder / "maps" / scan / f"{view}_depth.png"
+            for scan, view in (p.stem.rsplit("_cloud_", 1) for p in pictures)
+        ]
+        maps = [m for m in maps if m.is_file()]
+        if maps:
+            depths += (
+                [f"**{stage}**", ""]
+                + [f"![{stage} {m.parent.name} {m.stem}]({m.relative_to(run_dir)})" for m in maps]
+                + [""]
+            )
+    return clouds + (depths if len(depths) > 5 else [])
 
 
 def write_pipeline_report(
