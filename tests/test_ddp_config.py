@@ -64,3 +64,42 @@ def test_the_slurm_preset_builds_the_submitit_launcher():
     assert (launcher["nodes"], launcher["tasks_per_node"]) == (2, launcher["gpus_per_node"])
     assert instantiate(cfg.hydra.launcher).params["timeout_min"] == launcher["timeout_min"]
     assert _compose(["hydra/launcher=slurm"], hydra=True).hydra.launcher.nodes == 1  # trainer=cpu has no num_nodes
+
+
+def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypatch):
+    """Under torchrun every process prepares the data before a process group exists: a process that
+    finds the data folder locked fails at once when it is rank 0 (another run is writing there) and
+    waits for the lock when it is another rank."""
+    import threading
+    import time
+
+    from mvsself.io import LockBusyError, exclusive_lock
+    from mvsself.tasks import stages
+
+    from support import tiny_datamodule, tiny_generator
+
+    root = tmp_path / "synthetic"  # not generated yet: rank 0 would be generating it
+    monkeypatch.setattr(stages, "build_datamodule", lambda cfg: tiny_datamodule((root, tiny_generator())))
+    monkeypatch.delenv("RANK", raising=False)
+    locked, release = threading.Event(), threading.Event()
+    root.mkdir()
+
+    def generating_elsewhere():
+        with exclusive_lock(root / ".synthetic.lock", "generating synthetic data"):
+            locked.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=generating_elsewhere)
+    holder.start()
+    assert locked.wait(10)
+    try:
+        with pytest.raises(LockBusyError, match="generating synthetic data"):
+            stages.prepare_data(None, {})
+        monkeypatch.setenv("RANK", "1")
+        threading.Timer(1.0, release.set).start()
+        start = time.monotonic()
+        assert stages.prepare_data(None, {}).scenes("train")
+        assert time.monotonic() - start >= 0.9
+    finally:
+        release.set()
+        holder.join()

@@ -1,6 +1,6 @@
 # @package _global_
 # CPU stand-in for experiment=iterations: the synthetic pipeline with 4 outer iterations
-# (init, iter1..iter4 in report.md); about 15 minutes on 2 cores.
+# (init, iter1..iter4 in report.md); about 45 minutes on 2 cores (fp32).
 #   python run.py experiment=iterations_cpu
 defaults:
   - override /data: synthetic

@@ -5,7 +5,7 @@
 # Without ground truth the report scores each stage with eval/gt_free.py: geometric consistency,
 # photometric re-projection error and the fused cloud against the object masks, with pictures of
 # depth maps and fused clouds.
-#   python run.py experiment=scan24_cpu        (about 25 minutes on 2 CPU cores)
+#   python run.py experiment=scan24_cpu        (24 minutes on 2 CPU cores, fp32)
 # At the photographs' own 640x480 (4 levels) each of the 49 inferences per round and per evaluated
 # model takes ~4x longer (~6 s a view in fp32 here): add
 #   pseudo.callback.labeler.inference.image_size=[640,480] eval.image_size=[640,480]   (~50 minutes)

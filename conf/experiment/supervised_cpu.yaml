@@ -1,6 +1,6 @@
 # @package _global_
 # CPU stand-in for experiment=supervised: 300 steps on the synthetic data's ground-truth depth;
-# about 5 minutes on 2 cores. Compare its held-out depth/abs_err with experiment=main_cpu's.
+# about 15 minutes on 2 cores (fp32). Compare its held-out depth/abs_err with experiment=main_cpu's.
 #   python run.py experiment=supervised_cpu
 defaults:
   - override /data: synthetic

@@ -1,6 +1,6 @@
 # @package _global_
 # CPU stand-in for experiment=synthesis: two 300-step unsupervised trainings on the synthetic
-# data, probability-based synthesis vs depth warping; about 10 minutes on 2 cores.
+# data, probability-based synthesis vs depth warping; about 30 minutes on 2 cores (fp32).
 #   python run.py -m experiment=synthesis_cpu
 #   python run.py task=summary summary.dir=outputs/experiment/synthesis_cpu/<time>
 defaults:

@@ -3,7 +3,7 @@
 # not seen. Start from experiment=main_cpu's iter2.ckpt and self-train (2 rounds) on a second
 # synthetic dataset with other scenes (another seed, more and shinier objects); its held-out
 # views have ground truth, so the gain is measured (compare with task=eval of the start model).
-# About 5 minutes on 2 cores (+ 1 to generate the data once).
+# About 15 minutes on 2 cores, fp32 (+ 1 to generate the data once).
 #   python run.py experiment=tanks_finetune_cpu ckpt=<main_cpu run>/checkpoints/iter2.ckpt
 defaults:
   - override /data: synthetic

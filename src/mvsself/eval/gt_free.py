@@ -44,7 +44,7 @@ def resize_mask(mask: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
 def consistent_fractions(kept: dict[int, np.ndarray], masks: dict[int, np.ndarray] | None) -> dict[str, float]:
     """``consistent``: kept share of all pixels; ``consistent_in_mask``: of the mask pixels (with masks)."""
     pixels = sum(k.size for k in kept.values())
-    out = {"consistent": sum(int(k.sum()) for k in kept.values()) / max(pixels, 1)}
+    out = {"consistent": sum(int(k.sum()) for k in kept.values()) / pixels if pixels else float("nan")}
     if masks:
         inside = sum(int((kept[v] & masks[v]).sum()) for v in kept)
         out["consistent_in_mask"] = inside / max(sum(int(masks[v].sum()) for v in kept), 1)

@@ -1,6 +1,6 @@
 """Readers and writers of the MVSNet / DTU file formats, validated at the edge."""
 
-from mvsself.io.atomic import atomic_path, atomic_write, exclusive_lock
+from mvsself.io.atomic import LockBusyError, atomic_path, atomic_write, exclusive_lock
 from mvsself.io.cameras import read_cam_file, write_cam_file
 from mvsself.io.dtu_gt import ObsMask, read_obs_mask, read_plane, write_obs_mask, write_plane
 from mvsself.io.errors import MVSFormatError
@@ -10,6 +10,7 @@ from mvsself.io.pfm import read_pfm, write_pfm
 from mvsself.io.ply import PointCloud, read_ply, write_ply
 
 __all__ = [
+    "LockBusyError",
     "MVSFormatError",
     "ObsMask",
     "Pairs",

@@ -49,6 +49,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise
 
 
+class LockBusyError(RuntimeError):
+    """Another process holds the lock."""
+
+
 @contextlib.contextmanager
 def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
     """Hold an exclusive lock on ``path`` (created if needed) or fail at once naming ``what``.
@@ -67,7 +71,7 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
         except BlockingIOError:
             lock.seek(0)
             holder = lock.read().strip() or "unknown"
-            raise RuntimeError(f"another process ({holder}) is {what}; wait for it or use another folder") from None
+            raise LockBusyError(f"another process ({holder}) is {what}; wait for it or use another folder") from None
         lock.seek(0)
         lock.truncate()
         lock.write(f"pid {os.getpid()}")

@@ -80,7 +80,7 @@ def gt_free_measures(
 def write_cloud_pictures(folder: Path, scene: str, cloud: PointCloud, views: dict[int, ViewPrediction], cfg) -> None:
     """The fused cloud seen from the cameras of ``cfg.cloud_views`` (indices into the sorted views)."""
     ordered = sorted(views)
-    for index in cfg.cloud_views or []:
+    for index in (cfg.cloud_views or []) if ordered else []:
         view = views[ordered[index % len(ordered)]]
         size = (view.depth.shape[1], view.depth.shape[0])
         picture = cloud_picture(cloud.points, cloud.colors, view.K, view.cam_T_world, size, cfg.cloud_radius)

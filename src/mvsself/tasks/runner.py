@@ -61,7 +61,8 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         with open_dict(cfg):
             cfg.paths.output_dir = str(run_dir)
     if not dist.launched_as_rank_zero():
-        # another rank of a multi-process run: rank 0 holds the folder's lock and writes its files
+        # another rank of a multi-process run: rank 0 holds the folder's lock and writes config and metrics
+        # (the tasks write checkpoints and pseudo labels from rank 0; evaluation still runs on every rank)
         L.seed_everything(cfg.seed, workers=True, verbose=False)
         metrics: dict = {}
         TASKS[cfg.task](cfg, run_dir, metrics)

@@ -14,7 +14,7 @@ from omegaconf import DictConfig
 from mvsself.callbacks import PseudoLabelCallback
 from mvsself.eval import evaluate_depth
 from mvsself.systems import PseudoSupervisedMVSModule
-from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data
+from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data, save_weights
 from mvsself.tasks.train import build_net
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     net = build_net(cfg)
     trainer = build_trainer(cfg, stage="sup")
     trainer.fit(_module(cfg, net), datamodule=datamodule)
-    torch.save({"state_dict": net.state_dict(), "stage": "sup"}, run_dir / "checkpoints" / "sup_final.ckpt")
+    save_weights(net, run_dir / "checkpoints" / "sup_final.ckpt", "sup")
     held_out = held_out_loader(datamodule)
     if held_out is not None:
         metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, supervised"))

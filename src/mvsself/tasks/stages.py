@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import hydra
 import lightning as L
+import torch
 from omegaconf import DictConfig
 
+from mvsself import dist
 from mvsself.data import MVSDataModule
+from mvsself.io import LockBusyError, atomic_write
+
+# how long the other processes of a multi-process launch wait for rank 0 to generate the data
+DATA_WAIT_S = 4 * 3600
 
 
 def build_datamodule(cfg: DictConfig) -> MVSDataModule:
@@ -39,7 +47,28 @@ def build_trainer(cfg: DictConfig, stage: str, extra_callbacks: Sequence = (), *
 
 
 def prepare_data(cfg: DictConfig, metrics: dict) -> MVSDataModule:
-    """Instantiate the data and let it prepare itself (the synthetic data generates if missing)."""
+    """Instantiate the data and let it prepare itself (the synthetic data generates if missing).
+
+    Under a multi-process launch (torchrun, srun) every process gets here before any process
+    group exists: whichever takes the data folder's lock generates, the others wait for it.
+    """
     datamodule = build_datamodule(cfg)
-    metrics.update(datamodule.prepare_data() or {})
-    return datamodule
+    deadline = time.monotonic() + DATA_WAIT_S
+    while True:
+        try:
+            metrics.update(datamodule.prepare_data() or {})
+            return datamodule
+        except LockBusyError:
+            if dist.launched_as_rank_zero() or time.monotonic() > deadline:
+                raise
+            time.sleep(2.0)
+
+
+def save_weights(net: torch.nn.Module, path: Path, stage: str) -> None:
+    """``{"state_dict", "stage"}`` to ``path``, atomically, by rank 0 alone (the others wait for it)."""
+
+    def save() -> None:
+        with atomic_write(path) as f:
+            torch.save({"state_dict": net.state_dict(), "stage": stage}, f)
+
+    dist.on_rank_zero(save)

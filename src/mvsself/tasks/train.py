@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 from mvsself.eval import evaluate_depth
 from mvsself.models import extract_state_dict
 from mvsself.systems import UnsupervisedMVSModule
-from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data
+from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data, save_weights
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +42,6 @@ def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: b
     )
     trainer = build_trainer(cfg, stage="unsup")
     trainer.fit(module, datamodule=datamodule)
-    torch.save({"state_dict": net.state_dict(), "stage": "unsup"}, run_dir / "checkpoints" / "unsup_final.ckpt")
+    save_weights(net, run_dir / "checkpoints" / "unsup_final.ckpt", "unsup")
     if held_out is not None and evaluate_after:
         metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, trained"))
