@@ -25,7 +25,6 @@ ground truth with the same writers, so it goes through the same code path as rea
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -33,6 +32,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from mvsself.eval.point_scoring import StageClock, kd_tree
 from mvsself.io.dtu_gt import ObsMask, read_obs_mask, read_plane
 from mvsself.io.ply import read_ply
 from mvsself.types import EvalGroundTruth
@@ -56,7 +56,7 @@ class DTUGroundTruth:
 
     @cached_property
     def tree(self) -> cKDTree:
-        return _tree(self.points)
+        return kd_tree(self.points)
 
     @cached_property
     def above_plane(self) -> np.ndarray:
@@ -70,11 +70,6 @@ def load_dtu_ground_truth(eval_gt: EvalGroundTruth) -> DTUGroundTruth:
         raise ValueError(f"DTU evaluation needs the ground-truth files {missing}, not found: {eval_gt}")
     points = read_ply(eval_gt.points).points.astype(np.float64)
     return DTUGroundTruth(points, read_obs_mask(eval_gt.obs_mask), read_plane(eval_gt.plane))
-
-
-def _tree(points: np.ndarray) -> cKDTree:
-    # Sliding-midpoint trees build several times faster on millions of points; queries are as fast.
-    return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
 def in_obs_mask(points: np.ndarray, obs: ObsMask) -> np.ndarray:
@@ -124,7 +119,7 @@ def reduce_points(
         return keep[:n]
     if order is None:
         order = np.arange(n) if seed is None else np.random.default_rng(seed).permutation(n)
-    tree = _tree(points)
+    tree = kd_tree(points)
     rank = np.empty(n, dtype=np.intp)
     rank[tree.indices] = np.arange(n)  # position in the tree's leaf order: nearby points, nearby ranks
     for start in range(0, n, chunk):
@@ -204,7 +199,7 @@ def dtu_distances(
     ``timings``, if given, receives the seconds of ``reduce``, ``gt_tree`` (0 once cached),
     ``acc`` and ``comp``.
     """
-    clock = _Clock(timings)
+    clock = StageClock(timings)
     points_est = np.asarray(points_est, dtype=np.float64).reshape(-1, 3)
     if not np.isfinite(points_est).all():
         raise ValueError(f"{int((~np.isfinite(points_est)).any(axis=1).sum())} estimated points are NaN/inf")
@@ -214,7 +209,7 @@ def dtu_distances(
     clock("reduce")
     gt.tree  # noqa: B018 (built and cached here so that its time is not counted as accuracy)
     clock("gt_tree")
-    data_tree = _tree(data)
+    data_tree = kd_tree(data)
     bbox = gt.obs_mask.bbox
     in_mask = in_obs_mask(data, gt.obs_mask)
     # Only in-mask estimate points are ever used, so only they are searched.
@@ -224,19 +219,6 @@ def dtu_distances(
     stl_dist = _nearest(data_tree, gt.points, gt.tree, stl_look, max_dist)
     clock("comp")
     return DTUDistances(data, data_index, data_dist, in_mask, stl_dist, gt.above_plane, len(points_est))
-
-
-class _Clock:
-    """Adds the seconds since the previous call to ``timings[name]`` (nothing when ``timings`` is None)."""
-
-    def __init__(self, timings: dict[str, float] | None) -> None:
-        self.timings, self.last = timings, time.perf_counter()
-
-    def __call__(self, name: str) -> None:
-        now = time.perf_counter()
-        if self.timings is not None:
-            self.timings[name] = self.timings.get(name, 0.0) + now - self.last
-        self.last = now
 
 
 def _mean(values: np.ndarray) -> float:

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from mvsself.eval.point_scoring import StageClock, kd_tree
 from mvsself.io.errors import MVSFormatError
 from mvsself.io.ply import read_ply
 from mvsself.recon.registration import (
@@ -127,13 +127,8 @@ class TanksGroundTruth:
     def tree(self, voxel_size: float) -> cKDTree:
         key = ("tree", voxel_size)
         if key not in self._cache:
-            self._cache[key] = _tree(self.cropped(voxel_size))
+            self._cache[key] = kd_tree(self.cropped(voxel_size))
         return self._cache[key]
-
-
-def _tree(points: np.ndarray) -> cKDTree:
-    # Sliding-midpoint trees build several times faster on millions of points; queries are as fast.
-    return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
 def _scene_file(folder: Path, name: str, what: str) -> Path:
@@ -366,7 +361,7 @@ def tanks_distances(
     the COLMAP SfM frame. ``icp_criteria``: see :func:`refine_alignment`. ``timings``, if given,
     receives the seconds of ``refine``, ``gt_tree`` (0 once cached), ``precision`` and ``recall``.
     """
-    clock = _Clock(timings)
+    clock = StageClock(timings)
     tau = _resolve_threshold(gt, threshold)
     points_world = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     if not np.isfinite(points_world).all():
@@ -388,7 +383,7 @@ def tanks_distances(
     rec = voxel_downsample(points_gt[in_crop], voxel) if in_crop.any() else np.zeros((0, 3))
     rec_dist = _nearest(gt_tree, rec)
     clock("precision")
-    gt_dist = _nearest(_tree(rec), gt.cropped(voxel)) if len(rec) else np.full(len(gt.cropped(voxel)), np.inf)
+    gt_dist = _nearest(kd_tree(rec), gt.cropped(voxel))  # all inf when nothing is left of the reconstruction
     clock("recall")
     return TanksDistances(
         tau, gt_T_world, rec_dist, gt_dist, len(points_world), int(in_crop.sum()), len(gt.points), int(gt.in_crop.sum())
@@ -401,19 +396,6 @@ def _nearest(tree: cKDTree, queries: np.ndarray) -> np.ndarray:
     if not len(queries):
         return np.zeros(0)
     return tree.query(queries, k=1, workers=-1)[0]
-
-
-class _Clock:
-    """Adds the seconds since the previous call to ``timings[name]`` (nothing when ``timings`` is None)."""
-
-    def __init__(self, timings: dict[str, float] | None) -> None:
-        self.timings, self.last = timings, time.perf_counter()
-
-    def __call__(self, name: str) -> None:
-        now = time.perf_counter()
-        if self.timings is not None:
-            self.timings[name] = self.timings.get(name, 0.0) + now - self.last
-        self.last = now
 
 
 def _prf(distances: TanksDistances, tau: float) -> dict[str, float]:
