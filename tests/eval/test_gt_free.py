@@ -11,7 +11,7 @@ from mvsself.eval.gt_free import (
     mask_agreement,
     photometric_error,
     point_origins,
-    scene_photometric_error,
+    scene_photometric_errors,
 )
 from mvsself.eval.pictures import cloud_picture
 
@@ -69,10 +69,12 @@ def test_scene_error_averages_defined_pixels_and_honours_masks():
     views = _rig()
     pairs = {0: [(1, 1.0)], 1: [(0, 1.0)]}
     views[1].depth = np.full((H, W), 2 * DEPTH, np.float32)  # view 1 wrong, view 0 right
-    both = scene_photometric_error(views, pairs)
+    both = scene_photometric_errors(views, pairs)
+    assert both.keys() == {"photo_err"}
     masks = {0: np.ones((H, W), bool), 1: np.zeros((H, W), bool)}
-    assert scene_photometric_error(views, pairs, masks=masks) < 1e-5 < both
-    assert np.isnan(scene_photometric_error(views, {0: [], 1: []}))
+    errors = scene_photometric_errors(views, pairs, masks=masks)
+    assert errors["photo_err_in_mask"] < 1e-5 < both["photo_err"] == errors["photo_err"]
+    assert np.isnan(scene_photometric_errors(views, {0: [], 1: []})["photo_err"])
 
 
 def test_consistent_fractions_count_pixels_and_mask_pixels():

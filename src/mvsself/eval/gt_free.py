@@ -81,18 +81,19 @@ def photometric_error(
     return best, torch.isfinite(best)
 
 
-def scene_photometric_error(
+def scene_photometric_errors(
     views: dict,
     pairs: Pairs,
     n_sources: int = 4,
     masks: dict[int, np.ndarray] | None = None,
     device: str | torch.device = "cpu",
-) -> float:
-    """Mean :func:`photometric_error` over every view's defined pixels (inside its mask, with masks).
+) -> dict[str, float]:
+    """Mean :func:`photometric_error` over every view's defined pixels (``photo_err``) and, with
+    masks, over those inside each view's mask (``photo_err_in_mask``), from one re-projection.
 
     ``views``: ``{view: ViewPrediction-like}`` with ``depth``, ``image`` ``(H, W, 3)``, ``K``, ``cam_T_world``.
     """
-    total, count = 0.0, 0
+    sums = {"photo_err": [0.0, 0], "photo_err_in_mask": [0.0, 0]}
     as_tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
     for v, view in views.items():
         sources = [s for s, _ in pairs.get(v, []) if s in views][:n_sources]
@@ -107,11 +108,14 @@ def scene_photometric_error(
             torch.stack([as_tensor(views[s].K) for s in sources]),
             torch.stack([as_tensor(views[s].cam_T_world) for s in sources]),
         )
+        selections = {"photo_err": valid}
         if masks is not None:
-            valid &= torch.from_numpy(masks[v]).to(valid.device)
-        total += float(error[valid].double().sum())
-        count += int(valid.sum())
-    return total / count if count else float("nan")
+            selections["photo_err_in_mask"] = valid & torch.from_numpy(masks[v]).to(valid.device)
+        for name, selected in selections.items():
+            sums[name][0] += float(error[selected].double().sum())
+            sums[name][1] += int(selected.sum())
+    names = ["photo_err"] + (["photo_err_in_mask"] if masks is not None else [])
+    return {name: sums[name][0] / sums[name][1] if sums[name][1] else float("nan") for name in names}
 
 
 def mask_agreement(

@@ -10,6 +10,9 @@ import itertools
 
 import cv2
 import numpy as np
+import torch
+
+from mvsself.geometry.cameras import project, transform_points
 
 
 def _colour(values: np.ndarray, valid: np.ndarray, colormap: int) -> np.ndarray:
@@ -83,11 +86,12 @@ def cloud_picture(
     centre; the nearest point wins a pixel. ``colors`` are uint8 ``(N, 3)``; empty pixels are black.
     """
     width, height = size
-    points_cam = points_world @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
-    z = points_cam[:, 2]
+    as_tensor = lambda a: torch.as_tensor(np.asarray(a, np.float64))  # noqa: E731
+    uv, z = (
+        t.numpy() for t in project(transform_points(as_tensor(cam_T_world), as_tensor(points_world)), as_tensor(K))
+    )
     front = z > 0
-    uvw = points_cam[front] @ K.T
-    u, v = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
+    u, v = uv[front, 0], uv[front, 1]
     z, rgb = z[front], colors[front]
     pixels, depths, sources = [], [], []
     for di, dj in itertools.product(range(-radius, radius + 1), repeat=2):

@@ -20,7 +20,7 @@ from mvsself.eval.gt_free import (
     mask_agreement,
     point_origins,
     resize_mask,
-    scene_photometric_error,
+    scene_photometric_errors,
 )
 from mvsself.eval.pictures import cloud_picture, confidence_picture, depth_picture, error_picture, side_by_side
 from mvsself.eval.report import write_pipeline_report
@@ -70,9 +70,8 @@ def gt_free_measures(
 ) -> dict[str, float]:
     """``eval/gt_free.py``'s measures of one scan: consistency, photometric error, mask agreement."""
     out = consistent_fractions(kept, masks)
-    out["photo_err"] = scene_photometric_error(views, pairs, photo_sources)
+    out |= scene_photometric_errors(views, pairs, photo_sources, masks)
     if masks is not None:
-        out["photo_err_in_mask"] = scene_photometric_error(views, pairs, photo_sources, masks)
         out |= mask_agreement(cloud.points, views, masks, point_origins(kept, views, masks))
     return out
 
@@ -81,11 +80,13 @@ def write_cloud_pictures(folder: Path, scene: str, cloud: PointCloud, views: dic
     """The fused cloud seen from the cameras of ``cfg.cloud_views`` (indices into the sorted views)."""
     ordered = sorted(views)
     for index in (cfg.cloud_views or []) if ordered else []:
-        view = views[ordered[index % len(ordered)]]
+        v = ordered[index % len(ordered)]
+        view = views[v]
         size = (view.depth.shape[1], view.depth.shape[0])
         picture = cloud_picture(cloud.points, cloud.colors, view.K, view.cam_T_world, size, cfg.cloud_radius)
-        panel = side_by_side([view.image, picture], ["photo", "fused cloud"])
-        write_image(folder / f"{scene}_cloud_{ordered[index % len(ordered)]:08d}.png", panel)
+        write_image(
+            folder / f"{scene}_cloud_{v:08d}.png", side_by_side([view.image, picture], ["photo", "fused cloud"])
+        )
 
 
 def evaluate_model(
