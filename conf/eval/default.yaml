@@ -24,7 +24,8 @@ image_size: null
 # photometric re-projection error over each view's best `photo_sources` sources, and agreement
 # of the fused cloud with the object masks where the scan has masks.
 photo_sources: 4
-# Pictures of each fused cloud seen from these views' cameras (indices into the sorted test views).
+# Pictures of each fused cloud seen from these views' cameras (indices into the sorted test views of each
+# scan, wrapping around a scan with fewer views).
 cloud_views: [0]
 cloud_radius: 1
 # Tanks and Temples scans with ground truth (data.eval_root): dTau (null = the scene's own).

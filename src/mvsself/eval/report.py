@@ -74,7 +74,7 @@ def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
     if not any(pictures for _, _, pictures in rows):
         return []
     clouds = ["", "## Fused clouds", "", "Each test scan's fused cloud seen from a test camera, per stage.", ""]
-    depths = ["", "## Depth maps", "", "The predicted depth of the same test views, per stage (near: bright).", ""]
+    depths = []
     for stage, folder, pictures in rows:
         clouds += [f"**{stage}**", ""] + [f"![{stage} {p.stem}]({p.relative_to(run_dir)})" for p in pictures] + [""]
         maps = [
@@ -88,7 +88,10 @@ def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
                 + [f"![{stage} {m.parent.name} {m.stem}]({m.relative_to(run_dir)})" for m in maps]
                 + [""]
             )
-    return clouds + (depths if len(depths) > 5 else [])
+    if depths:
+        intro = "The predicted depth of the same test views, per stage (near: bright)."
+        depths = ["", "## Depth maps", "", intro, "", *depths]
+    return clouds + depths
 
 
 def write_pipeline_report(
@@ -115,10 +118,9 @@ def write_pipeline_report(
         row += [_fmt(m.get(f"pcd/{f}" if fscores else "pcd/fscore"), True) for f in fscores or ["fscore"]]
         row += [_fmt(m.get(f"tnt/{k}"), True) for k in ("precision", "recall", "fscore")]
         rows.append(row)
-    table = _table(header, rows)
-    if "|---|---|" in table[1]:  # some stage has a score against ground truth
+    if any(cell != "–" for row in rows for cell in row[1:]):  # some stage has a score against ground truth
         lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
-        lines += ["protocol, or Tanks and Temples where the scans have its ground truth).", "", *table]
+        lines += ["protocol, or Tanks and Temples where the scans have its ground truth).", "", *_table(header, rows)]
     lines += _gt_free_table(metrics, stages)
     lines += [
         "",
