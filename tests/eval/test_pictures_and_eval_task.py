@@ -59,3 +59,16 @@ def test_eval_needs_a_checkpoint(tmp_path):
         cfg = compose("config", ["task=eval"])
     with pytest.raises(ValueError, match="give ckpt=PATH"):
         run_task(cfg, tmp_path)
+
+
+def test_eval_image_size_tests_at_another_size(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    ckpt = tmp_path / "net.ckpt"
+    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        overrides = ["task=eval", f"ckpt={ckpt}", f"data.root={root}", *generator_overrides(generator)]
+        cfg = compose("config", [*overrides, "model.n_planes=16", "eval.image_size=[64,48]"])
+    run_task(cfg, tmp_path / "run")
+    maps = tmp_path / "run" / "eval" / "maps" / "scan2"
+    assert read_pfm(maps / "00000000_depth.pfm").shape == (48, 64)  # the default test size is 128x96
+    assert read_image(tmp_path / "run" / "eval" / "scan2_cloud_00000000.png").shape == (48, 2 * 64, 3)
