@@ -64,8 +64,12 @@ def test_object_masks_are_checked_against_their_images(tiny_synthetic, tmp_path)
     masks = scene_masks(scene, views)
     assert masks[0].shape == (24, 32) and masks[0].all()  # resized to the predictions
     bad = root / "scan1/masks/00000001.png"
-    write_image(bad, np.ones((10, 12), bool))
-    with pytest.raises(MVSFormatError, match="image is 12x10, expected 64x48") as info:
+    left_half = np.zeros((96, 128), bool)
+    left_half[:, :64] = True
+    write_image(bad, left_half)  # twice the image's size, same aspect ratio: area-resized
+    assert (scene_masks(scene, views)[1] == np.repeat([[True] * 16 + [False] * 16], 24, axis=0)).all()
+    write_image(bad, np.ones((40, 40), bool))  # square, for a 4:3 image
+    with pytest.raises(MVSFormatError, match="mask is 40x40, which is not the aspect ratio of its 64x48") as info:
         scene_masks(scene, views)
     assert str(bad) in str(info.value)
     bad.unlink()

@@ -80,6 +80,21 @@ def barrier() -> None:
         td.barrier(**_device_ids())
 
 
+def close_process_group(all_ranks_here: bool = True) -> None:
+    """Destroy the process group (a launcher's or Lightning's, which Lightning leaves alive) before exit.
+
+    Left to interpreter finalisation, gloo's worker threads can still hold work whose tensors
+    need the GIL, and the process aborts ("terminate called without an active exception",
+    SIGABRT) after it has done everything right. ``all_ranks_here``: every rank ends together,
+    so wait for the others first; after a failure the others may never come, so do not.
+    """
+    if not (td.is_available() and td.is_initialized()):
+        return
+    if all_ranks_here:
+        barrier()
+    td.destroy_process_group()
+
+
 def gather(fn: Callable[[], T]) -> list[T]:
     """``fn()`` on every rank; every rank gets all the results, in rank order (a barrier too)."""
     if not is_distributed():

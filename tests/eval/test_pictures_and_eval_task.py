@@ -52,6 +52,7 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     report = (run_dir / "report.md").read_text()
     assert "| eval |" in report and "## Without ground truth" in report and "scan2_cloud_00000000.png" in report
     assert "## Depth maps" in report and "(eval/maps/scan2/00000000_depth.png)" in report
+    assert "Pseudo labels per round" not in report  # no round was made: no empty table
 
 
 def test_eval_needs_a_checkpoint(tmp_path):

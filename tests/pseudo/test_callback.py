@@ -1,5 +1,9 @@
 """PseudoLabelCallback inside Trainer.fit: rounds, iteration checkpoints, resume after a kill."""
 
+import os
+import signal
+import time
+
 import lightning as L
 import pytest
 import torch
@@ -78,6 +82,30 @@ def test_a_run_killed_while_making_round_two_resumes_there(tiny_synthetic, tmp_p
     assert labeler.calls == ["round2"]  # round 1 and its training are not redone
     assert (callback.rounds_made, callback.iterations_done) == (2, 2)
     assert (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
+
+
+class SlowLabeler(CountingLabeler):
+    """A round that is sent SIGTERM at its start and would then take a minute."""
+
+    def run(self, net, datamodule, round_dir, previous_labels=None, progress=True):
+        self.calls.append(round_dir.name)
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(600):
+            time.sleep(0.1)
+        self.calls.append("finished")
+
+
+def test_a_sigterm_stops_a_round_at_once_and_a_rerun_completes_it(tiny_synthetic, tmp_path):
+    before = signal.getsignal(signal.SIGTERM)
+    labeler, start = SlowLabeler(), time.perf_counter()
+    with pytest.raises(SystemExit) as stopped:  # Lightning's SIGTERMException
+        _fit(tmp_path, tiny_datamodule(tiny_synthetic), labeler)
+    assert time.perf_counter() - start < 30 and labeler.calls == ["round1"]
+    assert stopped.value.code == 143
+    assert signal.getsignal(signal.SIGTERM) is before  # Lightning's handler and ours are gone again
+    labeler = CountingLabeler()
+    callback = _fit(tmp_path, tiny_datamodule(tiny_synthetic), labeler)
+    assert labeler.calls == ["round1", "round2"] and callback.iterations_done == 2
 
 
 def test_bad_callback_settings():

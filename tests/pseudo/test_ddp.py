@@ -262,7 +262,8 @@ TINY_SELF_TRAIN = [
 
 
 def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
-    """``trainer=ddp`` on CPU (gloo) under torchrun's environment: both ranks make both rounds together."""
+    """``trainer=ddp`` on CPU (gloo) under torchrun's environment, through ``run_task`` as ``run.py`` calls it:
+    both ranks make both rounds together, and rank 0 alone holds the run folder and writes its metrics."""
     from support import generator_overrides
 
     root, generator = tiny_synthetic
@@ -271,6 +272,8 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
     seen = [(r["global_rank"], r["world_size"], r["strategy"]) for r in reports]
     assert seen == [(0, 2, "DDPStrategy"), (1, 2, "DDPStrategy")]
     assert reports[0]["backend"] == "gloo"
+    # a group left to interpreter finalisation can abort a rank that did everything right (SIGABRT)
+    assert not any(r["group_left_at_exit"] for r in reports)
     for report in reports:
         assert report["pseudo_dir"] == str(tmp_path / "pseudo" / "round2" / "labels")
         assert report["pseudo"] == reports[0]["pseudo"]  # every rank the same labels and round metrics
@@ -278,6 +281,9 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
     assert reports[0]["pseudo"]["pseudo/iter1/coverage"] > 0 and reports[0]["pseudo"]["pseudo/iter2/coverage"] > 0
     for name in ("iter1.ckpt", "iter2.ckpt", "self-last.ckpt"):
         assert (tmp_path / "checkpoints" / name).is_file(), name
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["pseudo/iter2/coverage"] == reports[0]["pseudo"]["pseudo/iter2/coverage"]
+    assert (tmp_path / "config.yaml").is_file()
     labels = sorted((tmp_path / "pseudo" / "round2" / "labels" / "scan1").glob("*.pfm"))
     assert len(labels) == 8
 
@@ -286,9 +292,9 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
 
 
 def _fit(job: dict) -> dict:
-    import lightning as L
     from hydra import compose, initialize_config_dir
 
+    from mvsself.tasks import run_task
     from mvsself.tasks import self_train as task
 
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
@@ -301,16 +307,14 @@ def _fit(job: dict) -> dict:
         return built["trainer"]
 
     task.build_trainer = keep
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    metrics: dict = {}
-    # the task alone: run_task's run-folder lock admits one process of a run (see the reply of this change)
-    task.self_train(cfg, Path(job["run_dir"]), metrics)
+    metrics = run_task(cfg, Path(job["run_dir"]))
     trainer = built["trainer"]
     return {
         "global_rank": trainer.global_rank,
         "world_size": trainer.world_size,
         "strategy": type(trainer.strategy).__name__,
-        "backend": torch.distributed.get_backend(),
+        "backend": trainer.strategy.process_group_backend,
+        "group_left_at_exit": torch.distributed.is_initialized(),
         "pseudo_dir": trainer.datamodule.pseudo_dir,
         "pseudo": _without_times({k: v for k, v in metrics.items() if k.startswith("pseudo/")}),
         "steps": trainer.global_step,

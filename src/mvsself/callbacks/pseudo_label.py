@@ -11,6 +11,10 @@ Its bookkeeping (rounds made, iterations trained, label folders) is part of Ligh
 checkpoints; before it makes a round it saves the resume checkpoint, and a round resumes from
 its stage manifests, so a run killed anywhere continues without redoing finished work.
 
+Lightning only notes a SIGTERM and acts on it between training batches, and a round takes
+minutes, so while one is made a SIGTERM stops it at once (every write is atomic and a round
+resumes from its manifests; the run exits with 143, as a shell reports a SIGTERM).
+
 Under DDP every rank runs these hooks: all ranks make each round together (each its share of
 the views and scenes, see :mod:`mvsself.dist`), all get the same labels folder and metrics, and
 each points its own datamodule at it; rank 0 alone writes the iteration checkpoints, and the
@@ -22,11 +26,16 @@ from __future__ import annotations
 
 import copy
 import logging
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import lightning as L
 import torch
 from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from mvsself.pseudo.labeler import PseudoLabeler
 
@@ -107,7 +116,8 @@ class PseudoLabelCallback(Callback):
         previous = Path(self.labels[k - 1]) if k - 1 in self.labels else None
         if trainer.is_global_zero:
             log.info("pseudo labels: round %d of %d into %s", k, self.rounds, self.round_dir(k))
-        result = self.labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
+        with _stopped_by_sigterm(f"pseudo-label round {k}"):
+            result = self.labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
         self.labels[k] = str(result.labels_dir)
         self.rounds_made = k
         self.metrics.update({f"pseudo/iter{k}/{name}": value for name, value in result.metrics.items()})
@@ -130,3 +140,24 @@ class PseudoLabelCallback(Callback):
         self.labels = {int(k): v for k, v in state_dict["labels"].items()}
         self.metrics = dict(state_dict["metrics"])
         self._initial_state = state_dict.get("initial_state")
+
+
+@contextmanager
+def _stopped_by_sigterm(what: str) -> Iterator[None]:
+    """Inside: a SIGTERM runs the handler it finds (Lightning's notes it), then raises ``SIGTERMException``."""
+    if threading.current_thread() is not threading.main_thread():  # signal handlers live in the main thread
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def stop(signum, frame) -> None:
+        if callable(previous):
+            previous(signum, frame)
+        log.warning("SIGTERM: stopping %s; a rerun resumes it", what)
+        raise SIGTERMException(128 + signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -67,6 +67,23 @@ def _gt_free_table(metrics: dict, stages: Sequence[str]) -> list[str]:
     return lines + _table(["stage", *(GT_FREE[k][0] for k in present)], rows)
 
 
+def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> list[str]:
+    """One row per pseudo-label round; nothing for a run that made no round (``task=eval``)."""
+    rows = []
+    for k in range(1, rounds + 1):
+        m = {key[len(f"pseudo/iter{k}/") :]: v for key, v in metrics.items() if key.startswith(f"pseudo/iter{k}/")}
+        points = m.get("points")
+        row = [str(k), _fmt(m.get("kept_fraction"), True), f"{int(points):,}" if points is not None else "–"]
+        row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err"))]
+        rows.append(row + [_fmt(m.get(threshold_name(t)), True) for t in thresholds])
+    if not any(cell != "–" for row in rows for cell in row[1:]):
+        return []
+    header = ["round", "kept by filter", "fused points", "coverage", "label abs err"]
+    header += [f"within {t:g}" for t in thresholds]
+    intro = "Coverage of the training views and error against ground truth (never used for training)."
+    return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
+
+
 def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
     """Each stage's fused-cloud pictures and the depth maps of the same views (written by the
     evaluation), linked relative to the report."""
@@ -122,36 +139,7 @@ def write_pipeline_report(
         lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
         lines += ["protocol, or Tanks and Temples where the scans have its ground truth).", "", *_table(header, rows)]
     lines += _gt_free_table(metrics, stages)
-    lines += [
-        "",
-        "## Pseudo labels per round",
-        "",
-        "Coverage of the training views and error against ground truth (never used for training).",
-        "",
-    ]
-    header = [
-        "round",
-        "kept by filter",
-        "fused points",
-        "coverage",
-        "label abs err",
-        *(f"within {t:g}" for t in thresholds),
-    ]
-    rows = []
-    for k in range(1, rounds + 1):
-        m = {key[len(f"pseudo/iter{k}/") :]: v for key, v in metrics.items() if key.startswith(f"pseudo/iter{k}/")}
-        points = m.get("points")
-        rows.append(
-            [
-                str(k),
-                _fmt(m.get("kept_fraction"), True),
-                f"{int(points):,}" if points is not None else "–",
-                _fmt(m.get("coverage"), True),
-                _fmt(m.get("abs_err")),
-                *(_fmt(m.get(w), True) for w in within),
-            ]
-        )
-    lines += _table(header, rows)
+    lines += _pseudo_table(metrics, rounds, thresholds)
     if len(stages) > 1:
         lines += ["", "![metrics per stage](report_stages.png)"]
         write_image(run_dir / "report_stages.png", _stage_curves(metrics, stages))

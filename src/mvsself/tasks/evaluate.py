@@ -51,7 +51,9 @@ def write_maps(folder: Path, views: dict[int, ViewPrediction], max_error: float)
 
 
 def scene_masks(scene: Scene, views: dict[int, ViewPrediction]) -> dict[int, np.ndarray] | None:
-    """The object masks of the predicted views at the predictions' size, if every view has one."""
+    """The object masks of the predicted views at the predictions' size, if every view has one.
+
+    A mask may be at any size of its image's aspect ratio; it is area-resized to the prediction."""
     if not views or any(scene.views[v].mask is None for v in views):
         return None
     return {

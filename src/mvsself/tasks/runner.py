@@ -60,15 +60,21 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         run_dir = Path(run_dir)
         with open_dict(cfg):
             cfg.paths.output_dir = str(run_dir)
-    if not dist.launched_as_rank_zero():
-        # another rank of a multi-process run: rank 0 holds the folder's lock and writes config and metrics
-        # (the tasks write checkpoints and pseudo labels from rank 0; evaluation still runs on every rank)
-        L.seed_everything(cfg.seed, workers=True, verbose=False)
-        metrics: dict = {}
-        TASKS[cfg.task](cfg, run_dir, metrics)
+    finished = False
+    try:
+        if dist.launched_as_rank_zero():
+            with exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
+                metrics = _run_locked(cfg, run_dir)
+        else:
+            # another rank of a multi-process run: rank 0 holds the folder's lock and writes config and metrics
+            # (the tasks write checkpoints and pseudo labels from rank 0; evaluation still runs on every rank)
+            L.seed_everything(cfg.seed, workers=True, verbose=False)
+            metrics = {}
+            TASKS[cfg.task](cfg, run_dir, metrics)
+        finished = True
         return metrics
-    with exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
-        return _run_locked(cfg, run_dir)
+    finally:
+        dist.close_process_group(all_ranks_here=finished)
 
 
 def _run_locked(cfg: DictConfig, run_dir: Path) -> dict:
