@@ -103,3 +103,40 @@ def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypat
     finally:
         release.set()
         holder.join()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "local_rank", "expected"),
+    [
+        (["trainer=cpu"], "0", "cpu"),
+        (["trainer=gpu"], "0", "cuda:0"),
+        (["trainer=ddp"], "3", "cuda:3"),  # devices: auto, one process per GPU
+        (["trainer=ddp", "trainer.devices=[2,3]"], "1", "cuda:3"),
+        (["trainer=ddp", "trainer.devices='0,2'"], "1", "cuda:2"),
+    ],
+)
+def test_evaluation_runs_on_this_processs_gpu_when_the_trainer_trains_on_gpus(
+    monkeypatch, overrides, local_rank, expected
+):
+    import torch
+
+    from mvsself.tasks.stages import evaluation_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 4)
+    monkeypatch.setenv("LOCAL_RANK", local_rank)
+    assert evaluation_device(_compose(overrides)) == torch.device(expected)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert evaluation_device(_compose(overrides)) == torch.device("cpu")
+
+
+def test_a_task_without_a_launch_of_several_processes_joins_no_group(monkeypatch):
+    import torch
+
+    from mvsself import dist
+
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert not dist.join_launch_group(torch.device("cpu"))
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    assert not dist.join_launch_group(torch.device("cpu")) and not torch.distributed.is_initialized()

@@ -1,7 +1,8 @@
 # Several GPUs, on one node or many: Lightning's DDP, one process per GPU, each on its share of every
 # batch (the batch size is per GPU). Pseudo-label rounds are made by all processes together, each
 # inferring its share of the views and surfacing its share of the scenes (mvsself.pseudo, mvsself.dist);
-# round and run folders must be on a filesystem every node sees.
+# round and run folders must be on a filesystem every node sees. Evaluation is shared too (held-out
+# views and whole test scans); task=eval trains nothing, so launch it with torchrun to share it.
 #
 # Launching (Lightning reads the launcher's environment and never spawns where one did):
 #   one node, Lightning spawns:  python run.py task=self_train trainer=ddp            (every visible GPU)

@@ -1,7 +1,8 @@
 """Work shared by the processes of a distributed run; every helper is a no-op in one process.
 
-This module never creates a process group: a launcher does (Lightning's DDP strategy, or a
-caller's ``torch.distributed.init_process_group``). Without one, or with one of a single process,
+A launcher creates the process group (Lightning's DDP strategy, or a caller's
+``torch.distributed.init_process_group``); a task that trains nothing, and so has no strategy,
+joins a torchrun launch's group with :func:`join_launch_group`. Without one, or with one of a single process,
 ``rank() == 0``, ``world_size() == 1``, ``shard(items) == list(items)``, ``gather(fn) == [fn()]``
 and ``on_rank_zero(fn) == fn()``, and no ``torch.distributed`` call is made beyond asking whether
 a group exists.
@@ -56,6 +57,17 @@ def launched_as_rank_zero(environ: Mapping[str, str] | None = None) -> bool:
         return int(env["SLURM_PROCID"]) == 0
     if "LOCAL_RANK" in env:
         return int(env["LOCAL_RANK"]) == 0 and int(env.get("NODE_RANK", env.get("GROUP_RANK", "0"))) == 0
+    return True
+
+
+def join_launch_group(device: torch.device) -> bool:
+    """Join the group of a torchrun launch of several processes (``env://``), for a task without a
+    Lightning strategy (``task=eval``); False where there is none to join or a group exists already."""
+    if td.is_initialized() or int(os.environ.get("WORLD_SIZE", "1")) <= 1 or "MASTER_ADDR" not in os.environ:
+        return False
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    td.init_process_group("nccl" if device.type == "cuda" else "gloo")
     return True
 
 

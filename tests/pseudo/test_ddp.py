@@ -288,6 +288,67 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
     assert len(labels) == 8
 
 
+# ----------------------------------------------------------------------------- evaluation
+
+
+TINY_MODEL = ["model.n_planes=8", "model.feature_channels=[8,8]", "model.regularizer_channels=[4,4,4]"]
+
+
+@pytest.fixture(scope="module")
+def two_test_scans(tmp_path_factory):
+    from mvsself.data.synthetic import generate_dataset
+
+    cfg = tiny_generator(test_scans=[2, 5])
+    root = tmp_path_factory.mktemp("two_test_scans")
+    generate_dataset(root, cfg, progress=False)
+    return root, cfg
+
+
+def test_evaluation_on_two_ranks_scores_what_one_process_scores(two_test_scans, tmp_path):
+    """``task=eval`` under torchrun: each rank its half of the held-out views and one whole test scan;
+    the metrics, maps and clouds are one process's."""
+    from support import generator_overrides
+
+    root, generator = two_test_scans
+    overrides = ["task=eval", "trainer.accelerator=cpu", *TINY_MODEL, f"data.root={root}"]
+    overrides += generator_overrides(generator)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "net.ckpt"
+    torch.save({"state_dict": _instantiate_model(overrides).state_dict()}, ckpt)
+    runs = {}
+    for world in (1, 2):
+        run_dir = tmp_path / f"world{world}"
+        run_dir.mkdir()
+        job = {"mode": "eval", "overrides": [*overrides, f"ckpt={ckpt}", f"paths.output_dir={run_dir}"]}
+        runs[world] = _launch({**job, "run_dir": str(run_dir)}, run_dir, world=world)
+    (one,), two = runs[1], runs[2]
+    assert one["shares"] == {"held_out_views": 8, "test_views": list(range(16))}
+    assert [r["shares"] for r in two] == [
+        {"held_out_views": 4, "test_views": list(range(8))},  # scan2
+        {"held_out_views": 4, "test_views": list(range(8, 16))},  # scan5
+    ]
+    assert not any(r["group_left_at_exit"] for r in two)
+    assert two[0]["metrics"] == two[1]["metrics"]  # every rank all the metrics
+    expected = one["metrics"]
+    assert {"depth/abs_err", "test/depth/abs_err", "pcd/overall", "gt_free/consistent"} <= set(expected)
+    assert "test/scan2/gt_free/consistent" in expected and "test/scan5/gt_free/consistent" in expected
+    assert two[0]["metrics"].keys() == expected.keys()
+    for key, value in expected.items():  # the held-out sums are added in another order
+        assert two[0]["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    one_files, two_files = _files(tmp_path / "world1" / "eval"), _files(tmp_path / "world2" / "eval")
+    assert one_files.keys() == two_files.keys() and {"scan2.ply", "scan5.ply"} <= set(one_files)
+    assert all(one_files[name] == two_files[name] for name in one_files)
+    assert (tmp_path / "world2" / "report.md").is_file() and (tmp_path / "world2" / "metrics.json").is_file()
+
+
+def _instantiate_model(overrides: list[str]) -> nn.Module:
+    import hydra
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return hydra.utils.instantiate(compose("config", overrides=overrides).model)
+
+
 # ----------------------------------------------------------------------------- the worker
 
 
@@ -321,14 +382,41 @@ def _fit(job: dict) -> dict:
     }
 
 
+def _eval(job: dict) -> dict:
+    from hydra import compose, initialize_config_dir
+
+    from mvsself.tasks import evaluate, run_task, stages
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=job["overrides"])
+    shares: dict = {}
+    predict, held_out = evaluate.predict_depths, stages.evaluate_depth
+
+    def predicting(*args, **kwargs):
+        shares["test_views"] = list(kwargs["indices"])
+        return predict(*args, **kwargs)
+
+    def on_held_out(net, loader, *args, **kwargs):
+        shares["held_out_views"] = len(loader.dataset)
+        return held_out(net, loader, *args, **kwargs)
+
+    evaluate.predict_depths, stages.evaluate_depth = predicting, on_held_out
+    metrics = run_task(cfg, Path(job["run_dir"]))
+    return {
+        "metrics": _without_times(metrics),
+        "shares": shares,
+        "group_left_at_exit": torch.distributed.is_initialized(),
+    }
+
+
 def _worker(job: dict) -> None:
     import torch.distributed as td
 
     from mvsself.pseudo import labeler as labeler_module
     from mvsself.pseudo.manifest import StageDir
 
-    if job["mode"] == "fit":
-        Path(job["report"]).write_text(json.dumps(_fit(job), default=str))
+    if job["mode"] in ("fit", "eval"):
+        Path(job["report"]).write_text(json.dumps((_fit if job["mode"] == "fit" else _eval)(job), default=str))
         return
     td.init_process_group("gloo")  # env://, as torchrun leaves it
     rank = td.get_rank()

@@ -6,6 +6,7 @@ the reference CVP-MVSNet fusion used confidence >= 0.8 and 3 consistent views.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,11 +37,14 @@ def predict_depths(
     autocast: str | None = None,
     progress: bool = True,
     desc: str = "predict",
+    indices: Sequence[int] | None = None,
 ) -> dict[str, dict[int, ViewPrediction]]:
-    """Every reference view of ``dataset`` -> ``{scene: {view: ViewPrediction}}``."""
+    """Every reference view of ``dataset`` (or its samples ``indices``) -> ``{scene: {view: ViewPrediction}}``."""
     out: dict[str, dict[int, ViewPrediction]] = {}
     with inference_mode(net, autocast):
-        for i in tqdm(range(len(dataset)), desc=desc, disable=not progress, leave=False):
+        for i in tqdm(
+            range(len(dataset)) if indices is None else indices, desc=desc, disable=not progress, leave=False
+        ):
             sample = dataset[i]
             result = predict_sample(net, sample, n_levels)
             out.setdefault(sample["scene"], {})[int(sample["view_ids"][0])] = ViewPrediction(

@@ -10,8 +10,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from mvsself import dist
 from mvsself.data import MVSDataModule
-from mvsself.eval import evaluate_depth
 from mvsself.eval.depth_metrics import DepthMetrics
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
@@ -28,7 +28,7 @@ from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
-from mvsself.tasks.stages import held_out_loader, prepare_data
+from mvsself.tasks.stages import evaluate_held_out, evaluation_device, prepare_data
 from mvsself.tasks.train import build_net
 from mvsself.types import Scene
 
@@ -104,70 +104,94 @@ def evaluate_model(
 
     Writes one fused cloud per test scan to ``out_dir/{scan}.ply`` with pictures of it
     (``{scan}_cloud_<view>.png``), and the test views' depth and confidence maps (PFM and PNG,
-    with error PNGs against ground truth) to ``out_dir/maps/{scan}/``.
+    with error PNGs against ground truth) to ``out_dir/maps/{scan}/``. Under DDP each rank
+    evaluates its share of the held-out views and whole test scans (fusion needs all of a scan's
+    views), and every rank returns the metrics of all of them.
     """
     gt_cache = {} if gt_cache is None else gt_cache
-    metrics: dict[str, float] = {}
-    held_out = held_out_loader(datamodule)
-    if held_out is not None:
-        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc=f"{name}: held-out depth"))
+    net.to(evaluation_device(cfg))
+    progress = dist.rank() == 0
+    metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")
     if not datamodule.scenes("test"):
         return metrics
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
     n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
-    predictions = predict_depths(
-        net, dataset, n_levels, cfg.eval.get("autocast"), desc=f"{name}: test views ({n_levels} levels)"
-    )
-    depth_metric = DepthMetrics(cfg.depth_thresholds)
-    check = hydra.utils.instantiate(cfg.eval.fusion)
-    scores: list[dict[str, float]] = []
-    gt_free: list[dict[str, float]] = []
-    for scene in datamodule.scenes("test"):
-        views = predictions.get(scene.name, {})
-        for view in views.values():
-            if view.gt_depth is not None:
-                depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
-        write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
-        cloud, kept = fuse_predictions(views, scene.pairs, check)
-        write_ply(out_dir / f"{scene.name}.ply", cloud)
-        write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
-        measures = gt_free_measures(cloud, kept, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
-        metrics |= {f"test/{scene.name}/gt_free/{k}": v for k, v in measures.items()}
-        gt_free.append(measures)
-        gt = scene.eval_gt
-        if gt.tanks is not None:
-            tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
-            scene_scores = evaluate_tanks_cloud(cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold)
-            scores.append(scene_scores)
-            log.info("%s %s: T&T f-score %.4f", name, scene.name, scene_scores["tnt/fscore"])
-            continue
-        if gt.points is None or gt.obs_mask is None or gt.plane is None:
-            continue
+    scenes = dist.shard(datamodule.scenes("test"))
+    names = {scene.name for scene in scenes}
+    mine = [i for i, key in enumerate(dataset.keys) if dataset.scenes[key.scene].name in names]
+
+    def evaluate_scans() -> tuple[list[dict], dict]:
+        desc = f"{name}: test views ({n_levels} levels)"
+        predictions = predict_depths(
+            net, dataset, n_levels, cfg.eval.get("autocast"), progress=progress, desc=desc, indices=mine
+        )
+        depth_metric = DepthMetrics(cfg.depth_thresholds)
+        results = []
+        for scene in scenes:
+            views = predictions.get(scene.name, {})
+            for view in views.values():
+                if view.gt_depth is not None:
+                    depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
+            results.append(_evaluate_scan(cfg, scene, views, out_dir, name, gt_cache))
+        return results, depth_metric.metric_state
+
+    parts = dist.gather(evaluate_scans)
+    results = [result for scans, _ in parts for result in scans]
+    depth_metric = DepthMetrics(cfg.depth_thresholds, sync_on_compute=False)
+    for _, state in parts:
+        depth_metric.merge_state(state)
+    if depth_metric.count > 0:
+        metrics.update({f"test/depth/{k}": float(v) for k, v in depth_metric.compute().items()})
+    for result in results:
+        metrics |= {f"test/{result['scene']}/gt_free/{k}": v for k, v in result["gt_free"].items()}
+    scores = [result["scores"] for result in results if result["scores"] is not None]
+    for key in sorted({k for s in scores for k in s}):
+        if not key.startswith(("pcd/n_", "tnt/n_")):
+            metrics[key] = float(np.nanmean([s.get(key, np.nan) for s in scores]))
+    gt_free = [result["gt_free"] for result in results]
+    for key in sorted({k for m in gt_free for k in m}):
+        metrics[f"gt_free/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in gt_free]))
+    return metrics
+
+
+def _evaluate_scan(
+    cfg: DictConfig,
+    scene: Scene,
+    views: dict[int, ViewPrediction],
+    out_dir: Path,
+    name: str,
+    gt_cache: dict[str, DTUGroundTruth],
+) -> dict:
+    """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores
+    against ground truth (DTU's or Tanks and Temples', ``None`` without)."""
+    write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
+    cloud, kept = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion))
+    write_ply(out_dir / f"{scene.name}.ply", cloud)
+    write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
+    measures = gt_free_measures(cloud, kept, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
+    result = {"scene": scene.name, "gt_free": measures, "scores": None}
+    gt = scene.eval_gt
+    if gt.tanks is not None:
+        tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
+        result["scores"] = evaluate_tanks_cloud(cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold)
+        log.info("%s %s: T&T f-score %.4f", name, scene.name, result["scores"]["tnt/fscore"])
+    elif gt.points is not None and gt.obs_mask is not None and gt.plane is not None:
         if str(gt.points) not in gt_cache:
             gt_cache[str(gt.points)] = load_dtu_ground_truth(gt)
-        scene_scores = evaluate_dtu_cloud(
+        result["scores"] = scores = evaluate_dtu_cloud(
             cloud.points,
             gt_cache[str(gt.points)],
             thresholds=cfg.eval.pcd_thresholds,
             reduce_spacing=cfg.eval.reduce_spacing,
             max_dist=cfg.eval.max_dist,
         )
-        scores.append(scene_scores)
         log.info(
             "%s %s: acc %.3f comp %.3f overall %.3f",
             name,
             scene.name,
-            *(scene_scores[k] for k in ("pcd/acc", "pcd/comp", "pcd/overall")),
+            *(scores[k] for k in ("pcd/acc", "pcd/comp", "pcd/overall")),
         )
-    if depth_metric.update_count:
-        metrics.update({f"test/depth/{k}": float(v) for k, v in depth_metric.compute().items()})
-    if scores:
-        for key in sorted({k for s in scores for k in s}):
-            if not key.startswith(("pcd/n_", "tnt/n_")):
-                metrics[key] = float(np.nanmean([s.get(key, np.nan) for s in scores]))
-    for key in sorted({k for m in gt_free for k in m}):
-        metrics[f"gt_free/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in gt_free]))
-    return metrics
+    return result
 
 
 def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
@@ -175,14 +199,11 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
     datamodule = prepare_data(cfg, metrics)
+    dist.join_launch_group(evaluation_device(cfg))  # under torchrun: each process its share of the scans
     net = build_net(cfg)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
     metrics.update(result)
-    write_pipeline_report(
-        run_dir,
-        {f"eval/{k}": v for k, v in result.items()},
-        ["eval"],
-        0,
-        cfg.depth_thresholds,
-        {"eval": run_dir / "eval"},
+    stage = {f"eval/{k}": v for k, v in result.items()}
+    dist.on_rank_zero(
+        lambda: write_pipeline_report(run_dir, stage, ["eval"], 0, cfg.depth_thresholds, {"eval": run_dir / "eval"})
     )

@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, open_dict
 
+from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
 from mvsself.models import extract_state_dict
 from mvsself.tasks.evaluate import evaluate_model
@@ -57,5 +58,9 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
         result = evaluate_model(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
         metrics.update({f"{name}/{k}": v for k, v in result.items()})
     metrics["time/eval_s"] = time.perf_counter() - start
-    report = write_pipeline_report(run_dir, metrics, list(stages), cfg.pseudo.rounds, cfg.depth_thresholds)
-    log.info("report: %s\n%s", report, report.read_text())
+
+    def report() -> None:
+        path = write_pipeline_report(run_dir, metrics, list(stages), cfg.pseudo.rounds, cfg.depth_thresholds)
+        log.info("report: %s\n%s", path, path.read_text())
+
+    dist.on_rank_zero(report)

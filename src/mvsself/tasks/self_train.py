@@ -11,10 +11,10 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from mvsself import dist
 from mvsself.callbacks import PseudoLabelCallback
-from mvsself.eval import evaluate_depth
 from mvsself.systems import PseudoSupervisedMVSModule
-from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data, save_weights
+from mvsself.tasks.stages import build_trainer, evaluate_held_out, evaluation_device, prepare_data, save_weights
 from mvsself.tasks.train import build_net
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,9 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
     datamodule = prepare_data(cfg, metrics)
-    net = build_net(cfg)
+    device = evaluation_device(cfg)
+    dist.join_launch_group(device)  # under torchrun: each process its share of the round, as in training
+    net = build_net(cfg).to(device)
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     trainer = build_trainer(
         cfg,
@@ -54,9 +56,8 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
     module = _module(cfg, net, cfg.pseudo.get("lr"))
     trainer.fit(module, datamodule=datamodule, ckpt_path=resume if resume and resume.is_file() else None)
     metrics.update(callback.metrics)
-    held_out = held_out_loader(datamodule)
-    if held_out is not None and evaluate_after:
-        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, self-trained"))
+    if evaluate_after:
+        metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, self-trained"))
 
 
 def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
@@ -67,9 +68,7 @@ def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     trainer = build_trainer(cfg, stage="sup")
     trainer.fit(_module(cfg, net), datamodule=datamodule)
     save_weights(net, run_dir / "checkpoints" / "sup_final.ckpt", "sup")
-    held_out = held_out_loader(datamodule)
-    if held_out is not None:
-        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, supervised"))
+    metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, supervised"))
 
 
 def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,9 +11,11 @@ import hydra
 import lightning as L
 import torch
 from omegaconf import DictConfig
+from torch.utils.data import DataLoader, Subset
 
 from mvsself import dist
 from mvsself.data import MVSDataModule
+from mvsself.eval import evaluate_depth
 from mvsself.io import LockBusyError, atomic_write
 
 # how long the other processes of a multi-process launch wait for rank 0 to generate the data
@@ -24,10 +27,40 @@ def build_datamodule(cfg: DictConfig) -> MVSDataModule:
 
 
 def held_out_loader(datamodule: MVSDataModule):
-    """The validation split's loader when it has ground truth (for metrics only), else ``None``."""
+    """The validation split's loader when it has ground truth (for metrics only), else ``None``.
+
+    Under DDP, this rank's share of the views: ``DepthMetrics`` sums the shares when it computes.
+    """
     if datamodule.depth_source["val"] != "gt" or not datamodule.scenes("val"):
         return None
-    return datamodule.val_dataloader()
+    loader = datamodule.val_dataloader()
+    if not dist.is_distributed():
+        return loader
+    mine = Subset(loader.dataset, dist.shard(range(len(loader.dataset))))
+    return DataLoader(mine, batch_size=loader.batch_size, num_workers=loader.num_workers)
+
+
+def evaluation_device(cfg: DictConfig) -> torch.device:
+    """Where the tasks' own inference runs (evaluation, ``task=eval``): this process's GPU when the
+    trainer is set to GPUs and one is here, else the CPU. Lightning hands a trained network back on the CPU."""
+    if str(cfg.trainer.get("accelerator") or "auto") not in ("auto", "gpu", "cuda") or not torch.cuda.is_available():
+        return torch.device("cpu")
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    devices = cfg.trainer.get("devices")
+    if isinstance(devices, str) and "," in devices:
+        devices = [int(d) for d in devices.split(",") if d.strip()]
+    if isinstance(devices, Sequence) and not isinstance(devices, str):  # a list of GPU indices
+        return torch.device("cuda", int(devices[local_rank % len(devices)]))
+    return torch.device("cuda", local_rank % torch.cuda.device_count())
+
+
+def evaluate_held_out(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str) -> dict:
+    """``depth/...`` of ``net`` on the held-out views, on the evaluation device; ``{}`` without such views."""
+    loader = held_out_loader(datamodule)
+    if loader is None:
+        return {}
+    net.to(evaluation_device(cfg))
+    return evaluate_depth(net, loader, cfg.depth_thresholds, progress=dist.rank() == 0, desc=desc)
 
 
 def build_trainer(cfg: DictConfig, stage: str, extra_callbacks: Sequence = (), **overrides) -> L.Trainer:

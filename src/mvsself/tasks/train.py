@@ -9,10 +9,9 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from mvsself.eval import evaluate_depth
 from mvsself.models import extract_state_dict
 from mvsself.systems import UnsupervisedMVSModule
-from mvsself.tasks.stages import build_trainer, held_out_loader, prepare_data, save_weights
+from mvsself.tasks.stages import build_trainer, evaluate_held_out, prepare_data, save_weights
 
 log = logging.getLogger(__name__)
 
@@ -28,10 +27,8 @@ def build_net(cfg: DictConfig) -> torch.nn.Module:
 def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
     datamodule = prepare_data(cfg, metrics)
     net = build_net(cfg)
-    held_out = held_out_loader(datamodule)
-    if held_out is not None:
-        before = evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, untrained")
-        metrics.update({f"before/{k}": v for k, v in before.items()})
+    before = evaluate_held_out(cfg, net, datamodule, "held-out views, untrained")
+    metrics.update({f"before/{k}": v for k, v in before.items()})
     module = UnsupervisedMVSModule(
         net,
         hydra.utils.instantiate(cfg.loss),
@@ -43,5 +40,5 @@ def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: b
     trainer = build_trainer(cfg, stage="unsup")
     trainer.fit(module, datamodule=datamodule)
     save_weights(net, run_dir / "checkpoints" / "unsup_final.ckpt", "unsup")
-    if held_out is not None and evaluate_after:
-        metrics.update(evaluate_depth(net, held_out, cfg.depth_thresholds, desc="held-out views, trained"))
+    if evaluate_after:  # after fit: under DDP each rank its share of the views
+        metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, trained"))
