@@ -2,10 +2,10 @@
 
 A launcher creates the process group (Lightning's DDP strategy, or a caller's
 ``torch.distributed.init_process_group``); a task that trains nothing, and so has no strategy,
-joins a torchrun launch's group with :func:`join_launch_group`. Without one, or with one of a single process,
-``rank() == 0``, ``world_size() == 1``, ``shard(items) == list(items)``, ``gather(fn) == [fn()]``
-and ``on_rank_zero(fn) == fn()``, and no ``torch.distributed`` call is made beyond asking whether
-a group exists.
+joins a torchrun launch's group with :func:`join_launch_group`; :func:`close_process_group` ends
+it. Without one, or with one of a single process, ``rank() == 0``, ``world_size() == 1``,
+``shard(items) == list(items)``, ``gather(fn) == [fn()]`` and ``on_rank_zero(fn) == fn()``, and
+no ``torch.distributed`` call is made beyond asking whether a group exists.
 
 A step that all ranks take together must not leave the others waiting when one fails: ``gather``
 and ``on_rank_zero`` carry a failure to every rank, which raises too (the failing rank its own

@@ -41,10 +41,9 @@ def predict_depths(
 ) -> dict[str, dict[int, ViewPrediction]]:
     """Every reference view of ``dataset`` (or its samples ``indices``) -> ``{scene: {view: ViewPrediction}}``."""
     out: dict[str, dict[int, ViewPrediction]] = {}
+    samples = range(len(dataset)) if indices is None else indices
     with inference_mode(net, autocast):
-        for i in tqdm(
-            range(len(dataset)) if indices is None else indices, desc=desc, disable=not progress, leave=False
-        ):
+        for i in tqdm(samples, desc=desc, disable=not progress, leave=False):
             sample = dataset[i]
             result = predict_sample(net, sample, n_levels)
             out.setdefault(sample["scene"], {})[int(sample["view_ids"][0])] = ViewPrediction(

@@ -35,9 +35,7 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
     datamodule = prepare_data(cfg, metrics)
-    device = evaluation_device(cfg)
-    dist.join_launch_group(device)  # under torchrun: each process its share of the round, as in training
-    net = build_net(cfg).to(device)
+    net = build_net(cfg)
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     trainer = build_trainer(
         cfg,
@@ -75,7 +73,9 @@ def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=pseudo makes labels with a trained network: give ckpt=PATH")
     datamodule = prepare_data(cfg, metrics)
-    net = build_net(cfg)
+    device = evaluation_device(cfg)
+    dist.join_launch_group(device)  # under torchrun: each process its share of the round, as in training
+    net = build_net(cfg).to(device)
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     result = callback.labeler.run(net, datamodule, callback.round_dir(1))
     metrics.update({f"pseudo/iter1/{k}": v for k, v in result.metrics.items()})
