@@ -73,3 +73,30 @@ def test_eval_image_size_tests_at_another_size(tiny_synthetic, tmp_path):
     maps = tmp_path / "run" / "eval" / "maps" / "scan2"
     assert read_pfm(maps / "00000000_depth.pfm").shape == (48, 64)  # the default test size is 128x96
     assert read_image(tmp_path / "run" / "eval" / "scan2_cloud_00000000.png").shape == (48, 2 * 64, 3)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_eval_runs_on_the_gpu_when_the_trainer_does_and_scores_as_on_the_cpu(tiny_synthetic, tmp_path, monkeypatch):
+    from mvsself.tasks import evaluate
+
+    root, generator = tiny_synthetic
+    torch.manual_seed(0)
+    ckpt = tmp_path / "net.ckpt"
+    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
+    devices, predict = [], evaluate.predict_depths
+
+    def recording(net, *args, **kwargs):
+        devices.append(next(net.parameters()).device.type)
+        return predict(net, *args, **kwargs)
+
+    monkeypatch.setattr(evaluate, "predict_depths", recording)
+    scores = {}
+    for trainer in ("cpu", "gpu"):
+        overrides = ["task=eval", f"trainer={trainer}", f"ckpt={ckpt}", f"data.root={root}", "model.n_planes=16"]
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("config", [*overrides, *generator_overrides(generator), "eval.autocast=off"])
+        scores[trainer] = run_task(cfg, tmp_path / trainer)
+    assert devices == ["cpu", "cuda"]
+    for key in ("depth/abs_err", "test/depth/abs_err"):
+        assert scores["gpu"][key] == pytest.approx(scores["cpu"][key], rel=1e-2), key
