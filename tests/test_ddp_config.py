@@ -106,25 +106,28 @@ def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypat
 
 
 @pytest.mark.parametrize(
-    ("overrides", "local_rank", "expected"),
+    ("overrides", "env", "expected"),
     [
-        (["trainer=cpu"], "0", "cpu"),
-        (["trainer=gpu"], "0", "cuda:0"),
-        (["trainer=ddp"], "3", "cuda:3"),  # devices: auto, one process per GPU
-        (["trainer=ddp", "trainer.devices=[2,3]"], "1", "cuda:3"),
-        (["trainer=ddp", "trainer.devices='0,2'"], "1", "cuda:2"),
+        (["trainer=cpu"], {"LOCAL_RANK": "0"}, "cpu"),
+        (["trainer=gpu"], {}, "cuda:0"),
+        (["trainer=ddp"], {"LOCAL_RANK": "3"}, "cuda:3"),  # devices: auto, one process per GPU
+        (["trainer=ddp", "trainer.devices=[2,3]"], {"LOCAL_RANK": "1"}, "cuda:3"),
+        (["trainer=ddp", "trainer.devices='0,2'"], {"LOCAL_RANK": "1"}, "cuda:2"),
+        (["trainer=ddp"], {"SLURM_NTASKS": "8", "SLURM_LOCALID": "2"}, "cuda:2"),  # srun: no LOCAL_RANK
+        (["trainer=gpu"], {"SLURM_NTASKS": "1", "SLURM_LOCALID": "2"}, "cuda:0"),  # an interactive allocation
     ],
 )
-def test_evaluation_runs_on_this_processs_gpu_when_the_trainer_trains_on_gpus(
-    monkeypatch, overrides, local_rank, expected
-):
+def test_evaluation_runs_on_this_processs_gpu_when_the_trainer_trains_on_gpus(monkeypatch, overrides, env, expected):
     import torch
 
     from mvsself.tasks.stages import evaluation_device
 
+    for name in ("LOCAL_RANK", "SLURM_NTASKS", "SLURM_LOCALID"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "device_count", lambda: 4)
-    monkeypatch.setenv("LOCAL_RANK", local_rank)
     assert evaluation_device(_compose(overrides)) == torch.device(expected)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert evaluation_device(_compose(overrides)) == torch.device("cpu")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping, Sequence
+from datetime import timedelta
 from typing import TypeVar
 
 import torch
@@ -23,6 +24,10 @@ import torch.distributed as td
 from torch import nn
 
 T = TypeVar("T")
+
+
+# as conf/trainer/ddp.yaml's: a pseudo-label round or an evaluation waits for the rank with the largest scenes
+COLLECTIVE_TIMEOUT = timedelta(minutes=120)
 
 
 class RankFailed(RuntimeError):
@@ -60,14 +65,15 @@ def launched_as_rank_zero(environ: Mapping[str, str] | None = None) -> bool:
     return True
 
 
-def join_launch_group(device: torch.device) -> bool:
+def join_launch_group(device: torch.device, timeout: timedelta = COLLECTIVE_TIMEOUT) -> bool:
     """Join the group of a torchrun launch of several processes (``env://``), for a task without a
-    Lightning strategy (``task=eval``); False where there is none to join or a group exists already."""
+    Lightning strategy (``task=eval``); False where there is none to join or a group exists already.
+    ``timeout``: how long a collective waits for the slowest rank (torch's default is 10 minutes)."""
     if td.is_initialized() or int(os.environ.get("WORLD_SIZE", "1")) <= 1 or "MASTER_ADDR" not in os.environ:
         return False
     if device.type == "cuda":
         torch.cuda.set_device(device)
-    td.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    td.init_process_group("nccl" if device.type == "cuda" else "gloo", timeout=timeout)
     return True
 
 

@@ -148,3 +148,21 @@ def test_restart_mode_starts_every_iteration_from_the_initial_weights(tiny_synth
     trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
     assert watch.at_epoch_start == [initial, initial]
     assert weights_fingerprint(net) != initial
+
+
+def test_a_round_keeps_an_ignored_sigterm_ignored_and_restores_the_handler_it_found():
+    from mvsself.callbacks.pseudo_label import _stopped_by_sigterm
+
+    before = signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        with _stopped_by_sigterm("a round"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.2)
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        with pytest.raises(SystemExit) as stopped, _stopped_by_sigterm("a round"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+        assert stopped.value.code == 143 and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGTERM, before)

@@ -13,7 +13,9 @@ its stage manifests, so a run killed anywhere continues without redoing finished
 
 Lightning only notes a SIGTERM and acts on it between training batches, and a round takes
 minutes, so while one is made a SIGTERM stops it at once (every write is atomic and a round
-resumes from its manifests; the run exits with 143, as a shell reports a SIGTERM).
+resumes from its manifests; the run exits with 143, as a shell reports a SIGTERM). Under DDP a
+rank waiting in a collective for the stopped one is stopped by the launcher (torchrun and srun
+signal every rank, then kill the ones left).
 
 Under DDP every rank runs these hooks: all ranks make each round together (each its share of
 the views and scenes, see :mod:`mvsself.dist`), all get the same labels folder and metrics, and
@@ -145,10 +147,11 @@ class PseudoLabelCallback(Callback):
 @contextmanager
 def _stopped_by_sigterm(what: str) -> Iterator[None]:
     """Inside: a SIGTERM runs the handler it finds (Lightning's notes it), then raises ``SIGTERMException``."""
-    if threading.current_thread() is not threading.main_thread():  # signal handlers live in the main thread
+    previous = signal.getsignal(signal.SIGTERM)
+    # signal handlers live in the main thread; a SIGTERM someone chose to ignore stays ignored
+    if threading.current_thread() is not threading.main_thread() or previous == signal.SIG_IGN:
         yield
         return
-    previous = signal.getsignal(signal.SIGTERM)
 
     def stop(signum, frame) -> None:
         if callable(previous):
@@ -160,4 +163,4 @@ def _stopped_by_sigterm(what: str) -> Iterator[None]:
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)  # None: not set from Python

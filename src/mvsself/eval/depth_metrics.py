@@ -6,13 +6,14 @@ units), ``rel_err`` mean absolute relative error, ``within_<t>`` fraction with e
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 from tqdm import tqdm
 
+from mvsself import dist
 from mvsself.models.batch import forward_batch
 
 
@@ -42,13 +43,42 @@ class DepthMetrics(Metric):
         self.count += mask.sum()
 
     def compute(self) -> dict[str, Tensor]:
-        n = self.count.clamp_min(1)
-        result = {"abs_err": self.abs_sum / n, "rel_err": self.rel_sum / n}
-        result.update({threshold_name(t): self.within[i] / n for i, t in enumerate(self.thresholds)})
-        return result
+        return depth_errors(self.metric_state, self.thresholds)
+
+
+def depth_errors(sums: Mapping[str, Tensor], thresholds: Sequence[float]) -> dict[str, Tensor]:
+    """The means from a :class:`DepthMetrics` state (its sums; no pixels: 0)."""
+    n = sums["count"].clamp_min(1)
+    result = {"abs_err": sums["abs_sum"] / n, "rel_err": sums["rel_sum"] / n}
+    result.update({threshold_name(t): sums["within"][i] / n for i, t in enumerate(thresholds)})
+    return result
+
+
+def merged_depth_errors(shares: Sequence[Mapping[str, Tensor]], thresholds: Sequence[float]) -> dict[str, float]:
+    """The means over several shares' :class:`DepthMetrics` states (the ranks' of a split, say)."""
+    sums = {key: sum(share[key].cpu() for share in shares) for key in shares[0]}
+    return {k: float(v) for k, v in depth_errors(sums, thresholds).items()}
 
 
 @torch.no_grad()
+def depth_error_sums(
+    net, loader, thresholds: Sequence[float], n_levels: int | None = None, progress: bool = True, desc: str = ""
+) -> dict[str, Tensor]:
+    """Run ``net`` over ``loader`` (batches with ``depth``) -> the :class:`DepthMetrics` state, on the CPU."""
+    was_training = net.training
+    net.eval()
+    device = next(net.parameters()).device
+    metric = DepthMetrics(thresholds, sync_on_compute=False).to(device)
+    for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
+        if "depth" not in batch:
+            raise ValueError("depth evaluation needs labelled samples (data.depth_source for this split is 'none')")
+        batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+        out = forward_batch(net, batch, n_levels)
+        metric.update(out.depth, batch["depth"], batch["depth_mask"])
+    net.train(was_training)
+    return {k: v.cpu() for k, v in metric.metric_state.items()}
+
+
 def evaluate_depth(
     net,
     loader,
@@ -57,16 +87,10 @@ def evaluate_depth(
     progress: bool = True,
     desc: str = "depth eval",
 ) -> dict[str, float]:
-    """Run ``net`` over ``loader`` (batches with ``depth``) -> ``{"depth/abs_err": ..., ...}``."""
-    was_training = net.training
-    net.eval()
-    device = next(net.parameters()).device
-    metric = DepthMetrics(thresholds).to(device)
-    for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
-        if "depth" not in batch:
-            raise ValueError("depth evaluation needs labelled samples (data.depth_source for this split is 'none')")
-        batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
-        out = forward_batch(net, batch, n_levels)
-        metric.update(out.depth, batch["depth"], batch["depth_mask"])
-    net.train(was_training)
-    return {f"depth/{k}": float(v) for k, v in metric.compute().items()}
+    """Run ``net`` over ``loader`` -> ``{"depth/abs_err": ..., ...}``.
+
+    Under DDP every rank runs its own ``loader`` (its share) and gets the means over all of them;
+    a failure on one rank raises on all (:func:`mvsself.dist.gather`) instead of leaving them waiting.
+    """
+    shares = dist.gather(lambda: depth_error_sums(net, loader, thresholds, n_levels, progress, desc))
+    return {f"depth/{k}": v for k, v in merged_depth_errors(shares, thresholds).items()}

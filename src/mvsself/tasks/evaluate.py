@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 
 from mvsself import dist
 from mvsself.data import MVSDataModule
-from mvsself.eval.depth_metrics import DepthMetrics
+from mvsself.eval.depth_metrics import DepthMetrics, merged_depth_errors
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
 from mvsself.eval.gt_free import (
@@ -28,7 +28,7 @@ from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
-from mvsself.tasks.stages import evaluate_held_out, evaluation_device, prepare_data
+from mvsself.tasks.stages import evaluate_held_out, evaluation_device, join_launch, prepare_data
 from mvsself.tasks.train import build_net
 from mvsself.types import Scene
 
@@ -110,6 +110,7 @@ def evaluate_model(
     """
     gt_cache = {} if gt_cache is None else gt_cache
     net.to(evaluation_device(cfg))
+    dist.broadcast_module(net)  # one network on every rank, whatever each rank's batch norms saw
     progress = dist.rank() == 0
     metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")
     if not datamodule.scenes("test"):
@@ -137,11 +138,9 @@ def evaluate_model(
 
     parts = dist.gather(evaluate_scans)
     results = [result for scans, _ in parts for result in scans]
-    depth_metric = DepthMetrics(cfg.depth_thresholds, sync_on_compute=False)
-    for _, state in parts:
-        depth_metric.merge_state(state)
-    if depth_metric.count > 0:
-        metrics.update({f"test/depth/{k}": float(v) for k, v in depth_metric.compute().items()})
+    depth_sums = [sums for _, sums in parts]
+    if any(sums["count"] > 0 for sums in depth_sums):
+        metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, cfg.depth_thresholds).items()})
     for result in results:
         metrics |= {f"test/{result['scene']}/gt_free/{k}": v for k, v in result["gt_free"].items()}
     scores = [result["scores"] for result in results if result["scores"] is not None]
@@ -199,7 +198,7 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
     datamodule = prepare_data(cfg, metrics)
-    dist.join_launch_group(evaluation_device(cfg))  # under torchrun: each process its share of the scans
+    join_launch(cfg)  # under torchrun: each process its share of the views and scans
     net = build_net(cfg)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
     metrics.update(result)

@@ -11,10 +11,9 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from mvsself import dist
 from mvsself.callbacks import PseudoLabelCallback
 from mvsself.systems import PseudoSupervisedMVSModule
-from mvsself.tasks.stages import build_trainer, evaluate_held_out, evaluation_device, prepare_data, save_weights
+from mvsself.tasks.stages import build_trainer, evaluate_held_out, join_launch, prepare_data, save_weights
 from mvsself.tasks.train import build_net
 
 log = logging.getLogger(__name__)
@@ -73,9 +72,7 @@ def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=pseudo makes labels with a trained network: give ckpt=PATH")
     datamodule = prepare_data(cfg, metrics)
-    device = evaluation_device(cfg)
-    dist.join_launch_group(device)  # under torchrun: each process its share of the round, as in training
-    net = build_net(cfg).to(device)
+    net = build_net(cfg).to(join_launch(cfg))  # under torchrun: each process its share of the round
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     result = callback.labeler.run(net, datamodule, callback.round_dir(1))
     metrics.update({f"pseudo/iter1/{k}": v for k, v in result.metrics.items()})

@@ -29,7 +29,7 @@ def build_datamodule(cfg: DictConfig) -> MVSDataModule:
 def held_out_loader(datamodule: MVSDataModule):
     """The validation split's loader when it has ground truth (for metrics only), else ``None``.
 
-    Under DDP, this rank's share of the views: ``DepthMetrics`` sums the shares when it computes.
+    Under DDP, this rank's share of the views (``evaluate_depth`` adds up the shares).
     """
     if datamodule.depth_source["val"] != "gt" or not datamodule.scenes("val"):
         return None
@@ -45,7 +45,9 @@ def evaluation_device(cfg: DictConfig) -> torch.device:
     trainer is set to GPUs and one is here, else the CPU. Lightning hands a trained network back on the CPU."""
     if str(cfg.trainer.get("accelerator") or "auto") not in ("auto", "gpu", "cuda") or not torch.cuda.is_available():
         return torch.device("cpu")
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    if dist.is_distributed() and torch.distributed.get_backend() == "nccl":  # Lightning bound this rank to its GPU
+        return torch.device("cuda", torch.cuda.current_device())
+    local_rank = _local_rank()
     devices = cfg.trainer.get("devices")
     if isinstance(devices, str) and "," in devices:
         devices = [int(d) for d in devices.split(",") if d.strip()]
@@ -54,12 +56,32 @@ def evaluation_device(cfg: DictConfig) -> torch.device:
     return torch.device("cuda", local_rank % torch.cuda.device_count())
 
 
+def _local_rank() -> int:
+    """This process's index on its node: torchrun's and Lightning's ``LOCAL_RANK``, else srun's ``SLURM_LOCALID``."""
+    if "LOCAL_RANK" in os.environ:
+        return int(os.environ["LOCAL_RANK"])
+    if int(os.environ.get("SLURM_NTASKS", "1")) > 1:
+        return int(os.environ.get("SLURM_LOCALID", "0"))
+    return 0
+
+
+def join_launch(cfg: DictConfig) -> torch.device:
+    """For a task without a Lightning strategy (``task=eval``, ``task=pseudo``): join a torchrun launch's
+    group, if any, with the trainer's collective timeout; the device to run on."""
+    device = evaluation_device(cfg)
+    strategy = cfg.trainer.get("strategy")
+    timeout = strategy.get("timeout") if isinstance(strategy, DictConfig) else None
+    dist.join_launch_group(device, hydra.utils.instantiate(timeout) if timeout else dist.COLLECTIVE_TIMEOUT)
+    return device
+
+
 def evaluate_held_out(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str) -> dict:
     """``depth/...`` of ``net`` on the held-out views, on the evaluation device; ``{}`` without such views."""
     loader = held_out_loader(datamodule)
     if loader is None:
         return {}
     net.to(evaluation_device(cfg))
+    dist.broadcast_module(net)  # without synchronised batch norms each rank's statistics differ: use rank 0's
     return evaluate_depth(net, loader, cfg.depth_thresholds, progress=dist.rank() == 0, desc=desc)
 
 
