@@ -37,15 +37,15 @@ def image_size(path: str | Path) -> tuple[int, int]:
     return image.shape[1], image.shape[0]
 
 
-def read_mask(path: str | Path, image_size: tuple[int, int] | None = None) -> np.ndarray:
+def read_mask(path: str | Path, image_wh: tuple[int, int] | None = None) -> np.ndarray:
     """``(H, W)`` bool at the file's own size, True where the mask is > 127.
 
-    ``image_size``: (width, height) of the image it masks. A mask may be stored at another size
+    ``image_wh``: (width, height) of the image it masks. A mask may be stored at another size
     (DTU's are often full resolution), but it must have the image's aspect ratio, to a pixel.
     """
     mask = _read(Path(path), cv2.IMREAD_GRAYSCALE, None)
-    if image_size is not None:
-        (W, H), (h, w) = image_size, mask.shape
+    if image_wh is not None:
+        (W, H), (h, w) = image_wh, mask.shape
         if abs(h - w * H / W) > 1.0:
             raise MVSFormatError(
                 path, f"mask is {w}x{h}, which is not the aspect ratio of its {W}x{H} image (another crop?)"

@@ -28,7 +28,7 @@ from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
-from mvsself.tasks.stages import evaluate_held_out, evaluation_device, join_launch, prepare_data
+from mvsself.tasks.stages import evaluate_held_out, join_launch, prepare_data
 from mvsself.tasks.train import build_net
 from mvsself.types import Scene
 
@@ -109,10 +109,8 @@ def evaluate_model(
     views), and every rank returns the metrics of all of them.
     """
     gt_cache = {} if gt_cache is None else gt_cache
-    net.to(evaluation_device(cfg))
-    dist.broadcast_module(net)  # one network on every rank, whatever each rank's batch norms saw
+    metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")  # net ready for the test scans too
     progress = dist.rank() == 0
-    metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")
     if not datamodule.scenes("test"):
         return metrics
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))

@@ -67,7 +67,7 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                 metrics = _run_locked(cfg, run_dir)
         else:
             # another rank of a multi-process run: rank 0 holds the folder's lock and writes config and metrics
-            # (the tasks write checkpoints and pseudo labels from rank 0; evaluation still runs on every rank)
+            # (the tasks write checkpoints, pseudo labels and reports from rank 0; each rank evaluates its share)
             L.seed_everything(cfg.seed, workers=True, verbose=False)
             metrics = {}
             TASKS[cfg.task](cfg, run_dir, metrics)

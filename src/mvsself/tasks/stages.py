@@ -76,12 +76,16 @@ def join_launch(cfg: DictConfig) -> torch.device:
 
 
 def evaluate_held_out(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str) -> dict:
-    """``depth/...`` of ``net`` on the held-out views, on the evaluation device; ``{}`` without such views."""
+    """``depth/...`` of ``net`` on the held-out views; ``{}`` without such views.
+
+    First, with or without them, ``net`` goes to the evaluation device with rank 0's weights and
+    statistics on every rank (without synchronised batch norms each rank's differ after training).
+    """
+    net.to(evaluation_device(cfg))
+    dist.broadcast_module(net)
     loader = held_out_loader(datamodule)
     if loader is None:
         return {}
-    net.to(evaluation_device(cfg))
-    dist.broadcast_module(net)  # without synchronised batch norms each rank's statistics differ: use rank 0's
     return evaluate_depth(net, loader, cfg.depth_thresholds, progress=dist.rank() == 0, desc=desc)
 
 
