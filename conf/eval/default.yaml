@@ -5,14 +5,21 @@
 n_levels: null
 # bf16 convolutions where the CPU has native bf16 (auto), fp32 (off) or the model's own (null).
 autocast: auto
-# Test-time fusion: a depth is kept when > n_min neighbours agree within r_max (relative to depth).
+# Test-time fusion (recon/filter.py, the pseudo labels' primitive): a depth is kept when more than n_min
+# of the other views (n_neighbors null = all, as fusibile and MVSNet count) agree within r_max (relative
+# to depth), and is fused as the average of the agreeing depths. The reference's fusibile setting:
+# r_max=null disparity_max=0.13 min_confidence=0.8 unique=true (bench/sweep_fusion.py compares them).
 fusion:
   _target_: mvsself.recon.ConsistencyFilter
   r_max: 0.01
   relative: true
   n_min: 2
-  n_neighbors: 10
+  n_neighbors: null
   min_confidence: null
+  pixel_max: null
+  disparity_max: null
+  average: true
+  unique: false
 # DTU protocol: f-score thresholds (scene units; the paper reports 0.5 mm), point reduction, cap.
 pcd_thresholds: [0.5, 2.0]
 reduce_spacing: 0.2

@@ -6,7 +6,7 @@
 defaults:
   - override /data: dtu
   - override /trainer: gpu
-  - override /pseudo: gpu   # 10 epochs a round, 4 sources for HRR, Poisson octree depth 11
+  - override /pseudo: gpu   # the reference's rounds: 40 epochs from scratch, smooth L1, Poisson depth 11
 
 task: pipeline
 
@@ -21,8 +21,16 @@ pseudo:
   rounds: 2   # the paper's best iteration (Table 6); experiment=iterations runs 4
 
 eval:
+  # the reference's test-time fusion (fusibile, as CVP-MVSNet's eval scripts call it): probability >= 0.8,
+  # disparity within 0.13 px in >= 3 of all views, consistent matches averaged, each pixel used once
   fusion:
-    min_confidence: 0.8   # the reference fusion's probability threshold
+    r_max: null
+    disparity_max: 0.13
+    min_confidence: 0.8
+    n_min: 2
+    n_neighbors: null
+    average: true
+    unique: true
 
 hydra:
   run:

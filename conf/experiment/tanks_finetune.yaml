@@ -21,6 +21,8 @@ data:
 
 pseudo:
   rounds: 2
+  # fine-tuning: every iteration continues from the DTU model's weights (pseudo=gpu retrains from scratch)
+  weights: continue
   # T&T scenes have no common unit: the re-projection error is relative to depth, like eval.fusion.
   r_max: 0.01
   callback:

@@ -3,9 +3,13 @@
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 rounds: 2
 epochs_per_round: 1
-batches_per_epoch: 100
-# continue: each round trains on from the previous weights; restart: from the starting weights.
+batches_per_epoch: 80
+# Each outer iteration trains with a fresh optimiser and learning-rate schedule, from: continue (the
+# previous iteration's weights), restart (the unsupervised weights) or scratch (a new random
+# initialisation, as the reference retrains every iteration; it needs init-length rounds).
 weights: continue
+# Loss on the labels: l1 (paper eq. 1) or smooth_l1 (the reference code's, beta 1 scene unit).
+loss: l1
 # Learning rate of the self-training (null: optim's). Fine-tuning short CPU rounds at 1e-3 made the
 # held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
 lr: 2.5e-4
@@ -43,6 +47,10 @@ callback:
       relative: false
       n_neighbors: 10
       min_confidence: null
+      pixel_max: null
+      disparity_max: null
+      average: true
+      unique: false
     fusion:
       _target_: mvsself.pseudo.Fusion
       knn: 20

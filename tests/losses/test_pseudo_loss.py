@@ -1,5 +1,6 @@
 """l_pseudo: L1 on labelled pixels at every level, with the label resampled per level."""
 
+import pytest
 import torch
 
 from mvsself.losses import PseudoDepthLoss
@@ -33,3 +34,18 @@ def test_label_is_resampled_by_nearest_neighbour_at_level_pixel_centres():
     # pixel centre (0.5 + 2 i) of the finer grid rounds to index 2 i + 1
     assert half.tolist() == [[[6.0, 8.0], [14.0, 16.0]]]
     assert label_at(label, (4, 4)) is label
+
+
+def test_smooth_l1_is_quadratic_below_beta_and_l1_above():
+    label = torch.full((1, 4, 4), 100.0)
+    label[0, 0, 0] = 0  # unlabelled
+    depth = label.clone()
+    depth[0, 1] += 0.5  # 4 pixels off by 0.5: 0.5 * 0.5**2 / 1 = 0.125 each
+    depth[0, 2] -= 3.0  # 4 pixels off by 3: 3 - 0.5 = 2.5 each
+    depth[0, 0, 0] = 7.0  # unlabelled: ignored
+    smooth = PseudoDepthLoss("smooth_l1", beta=1.0)([depth], label)
+    plain = PseudoDepthLoss("l1")([depth], label)
+    assert smooth["total"].item() == pytest.approx((4 * 0.125 + 4 * 2.5) / 15)
+    assert plain["total"].item() == pytest.approx((4 * 0.5 + 4 * 3.0) / 15)
+    with pytest.raises(ValueError, match="l1"):
+        PseudoDepthLoss("l2")

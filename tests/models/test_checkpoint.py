@@ -77,3 +77,29 @@ def test_loading_is_strict(tmp_path, trained):
     torch.save({"model": sd}, path)
     with pytest.raises(RuntimeError, match=r"prob0\.bias"):
         load_reference_checkpoint(path)
+
+
+def test_load_weights_errors_name_the_file_and_what_it_is_not(tmp_path, trained):
+    from mvsself.io.errors import MVSFormatError
+    from mvsself.models import load_weights
+
+    missing = tmp_path / "nope.ckpt"
+    with pytest.raises(FileNotFoundError, match=r"nope\.ckpt: no such file"):
+        load_weights(CVPMVSNet(), missing)
+    garbage = tmp_path / "x.ckpt"
+    garbage.write_text("not a checkpoint\n")
+    with pytest.raises(MVSFormatError, match=r"x\.ckpt: not a PyTorch checkpoint") as error:
+        load_weights(CVPMVSNet(), garbage)
+    assert "weights_only" not in str(error.value) and "\n" not in str(error.value)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {"encoder.weight": torch.zeros(2)}}, other)
+    with pytest.raises(MVSFormatError, match=r"other\.ckpt: not a CVP-MVSNet checkpoint"):
+        load_weights(CVPMVSNet(), other)
+    wide = tmp_path / "wide.ckpt"
+    torch.save(CVPMVSNet(regularizer_channels=(8, 16, 32)).state_dict(), wide)
+    with pytest.raises(MVSFormatError, match=r"wide\.ckpt: weights of another architecture"):
+        load_weights(CVPMVSNet(), wide)
+    model, batch, out = trained
+    good = tmp_path / "good.ckpt"
+    torch.save({"state_dict": {f"net.{k}": v for k, v in model.state_dict().items()}}, good)
+    _same_outputs(load_weights(CVPMVSNet(n_planes=8), good), batch, out)

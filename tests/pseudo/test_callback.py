@@ -166,3 +166,56 @@ def test_a_round_keeps_an_ignored_sigterm_ignored_and_restores_the_handler_it_fo
         assert stopped.value.code == 143 and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+@pytest.mark.parametrize("weights", ["continue", "scratch"])
+def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_weights(tiny_synthetic, tmp_path, weights):
+    from mvsself.callbacks.pseudo_label import reinitialise
+    from mvsself.pseudo.labeler import weights_fingerprint
+
+    class Watch(L.Callback):
+        def __init__(self):
+            self.seen = []
+
+        def on_train_epoch_start(self, trainer, pl_module):
+            optimizer = trainer.optimizers[0]
+            self.seen.append(
+                (weights_fingerprint(pl_module.net), optimizer.param_groups[0]["lr"], len(optimizer.state))
+            )
+
+    torch.manual_seed(0)
+    net = CVPMVSNet()
+    initial = weights_fingerprint(net)
+    expected = {}
+    for seed in (1, 2):
+        probe = CVPMVSNet()
+        reinitialise(probe, seed)
+        expected[seed] = weights_fingerprint(probe)
+    watch = Watch()
+    callback = PseudoLabelCallback(
+        CountingLabeler(), root=str(tmp_path / "p"), rounds=2, weights=weights, progress=False
+    )
+    trainer = L.Trainer(
+        max_epochs=2,
+        limit_train_batches=1,
+        limit_val_batches=0,
+        reload_dataloaders_every_n_epochs=1,
+        callbacks=[callback, watch],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    module = PseudoSupervisedMVSModule(
+        net,
+        optimizer=lambda params: torch.optim.Adam(params, 1e-3),
+        scheduler=lambda opt: torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[1], gamma=0.5),
+    )
+    trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
+    (w1, lr1, state1), (w2, lr2, state2) = watch.seen
+    assert lr1 == lr2 == 1e-3 and state1 == state2 == 0  # iteration 2 did not inherit the halved lr or Adam's moments
+    if weights == "scratch":
+        assert (w1, w2) == (expected[1], expected[2])
+    else:
+        assert w1 == initial and w2 not in (initial, expected[2])

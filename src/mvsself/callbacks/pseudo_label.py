@@ -4,8 +4,11 @@ An outer iteration is ``epochs_per_round`` epochs. Before the first one the call
 round 1's labels with the weights training starts from (the unsupervised model); at the end
 of iteration ``k`` it saves ``checkpoints/iter{k}.ckpt`` and, while ``k < rounds``, makes
 round ``k + 1``'s labels with the current weights and points the training data at them (the
-trainer reloads its dataloaders every epoch). ``weights="restart"`` returns to the starting
-weights and a fresh optimiser state after each new round instead of continuing.
+trainer reloads its dataloaders every epoch). Every outer iteration trains with a fresh
+optimiser state and learning-rate schedule (as the reference trains each iteration anew), from
+weights chosen by ``weights``: ``continue`` the previous iteration's, ``restart`` the starting
+(unsupervised) ones, ``scratch`` a new random initialisation (seeded by the round: the
+reference's choice). Round ``k``'s labels always come from iteration ``k - 1``'s model.
 
 Its bookkeeping (rounds made, iterations trained, label folders) is part of Lightning
 checkpoints; before it makes a round it saves the resume checkpoint, and a round resumes from
@@ -39,9 +42,13 @@ import torch
 from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from mvsself import dist
+from mvsself.models.checkpoint import write_weights
 from mvsself.pseudo.labeler import PseudoLabeler
 
 log = logging.getLogger(__name__)
+
+WEIGHTS = ("continue", "restart", "scratch")
 
 
 class PseudoLabelCallback(Callback):
@@ -58,8 +65,8 @@ class PseudoLabelCallback(Callback):
     ) -> None:
         if rounds < 1 or epochs_per_round < 1:
             raise ValueError(f"rounds and epochs_per_round must be >= 1, got {rounds} and {epochs_per_round}")
-        if weights not in ("continue", "restart"):
-            raise ValueError(f"weights must be 'continue' or 'restart', got {weights!r}")
+        if weights not in WEIGHTS:
+            raise ValueError(f"weights must be one of {WEIGHTS}, got {weights!r}")
         self.labeler, self.root = labeler, Path(root)
         self.rounds, self.epochs_per_round, self.weights = rounds, epochs_per_round, weights
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
@@ -70,6 +77,7 @@ class PseudoLabelCallback(Callback):
         self.labels: dict[int, str] = {}
         self.metrics: dict[str, float] = {}
         self._initial_state: dict | None = None
+        self._fresh_optimiser = False
 
     @property
     def max_epochs(self) -> int:
@@ -96,8 +104,7 @@ class PseudoLabelCallback(Callback):
         if self.checkpoint_dir is not None:
             if trainer.is_global_zero:
                 self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-                state = {"state_dict": pl_module.net.state_dict(), "stage": f"iter{k}"}
-                torch.save(state, self.iteration_checkpoint(k))
+                write_weights(self.iteration_checkpoint(k), pl_module.net, f"iter{k}")
             # with this iteration counted: a kill while the next round is made resumes from here
             trainer.save_checkpoint(self.checkpoint_dir / self.resume_name)
         if k < self.rounds:
@@ -109,10 +116,19 @@ class PseudoLabelCallback(Callback):
 
     def _next_round(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._make_round(self.rounds_made + 1, trainer, pl_module)
-        if self.weights == "restart" and self.rounds_made > 1:
+        if self.weights == "restart":
             pl_module.net.load_state_dict(self._initial_state)
-            for optimizer in trainer.optimizers:
-                optimizer.state.clear()
+        elif self.weights == "scratch":
+            reinitialise(pl_module.net, seed=self.rounds_made)
+            dist.broadcast_module(pl_module.net)
+        # the first iteration starts with the optimiser Lightning just made; later ones get a fresh one when
+        # their first epoch starts (on resume Lightning restores the optimisers only after on_fit_start)
+        self._fresh_optimiser = self.rounds_made > 1
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._fresh_optimiser:
+            fresh_optimisation(trainer)
+            self._fresh_optimiser = False
 
     def _make_round(self, k: int, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         previous = Path(self.labels[k - 1]) if k - 1 in self.labels else None
@@ -142,6 +158,27 @@ class PseudoLabelCallback(Callback):
         self.labels = {int(k): v for k, v in state_dict["labels"].items()}
         self.metrics = dict(state_dict["metrics"])
         self._initial_state = state_dict.get("initial_state")
+
+
+def reinitialise(net: torch.nn.Module, seed: int) -> None:
+    """Every layer of ``net`` back to a random initialisation drawn from ``seed`` (the global RNG is left as it was)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        for module in net.modules():
+            if module is not net and hasattr(module, "reset_parameters"):
+                module.reset_parameters()
+
+
+def fresh_optimisation(trainer: L.Trainer) -> None:
+    """Optimiser state cleared, learning rates back to their initial values, schedules at their epoch 0."""
+    for optimizer in trainer.optimizers:
+        optimizer.state.clear()
+        for group in optimizer.param_groups:
+            group["lr"] = group.get("initial_lr", group["lr"])
+    for config in trainer.lr_scheduler_configs:
+        config.scheduler.last_epoch = 0
+        if hasattr(config.scheduler, "_last_lr"):
+            config.scheduler._last_lr = [group["lr"] for group in config.scheduler.optimizer.param_groups]
 
 
 @contextmanager

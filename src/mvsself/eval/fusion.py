@@ -1,7 +1,8 @@
 """Test-time fusion: a network's depth maps of a scene -> one filtered, coloured point cloud.
 
-The consistency check is the pseudo labels' own (:class:`~mvsself.recon.filter.ConsistencyFilter`);
-the reference CVP-MVSNet fusion used confidence >= 0.8 and 3 consistent views.
+The fusion is the pseudo labels' own (:class:`~mvsself.recon.filter.ConsistencyFilter`); the
+reference CVP-MVSNet fused with fusibile (confidence >= 0.8, disparity within 0.13 px in 3 views,
+matches averaged, each pixel used once): ``conf/eval/default.yaml`` says which is the default.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from tqdm import tqdm
 from mvsself.data.dataset import MVSDataset
 from mvsself.io.ply import PointCloud
 from mvsself.models.batch import inference_mode, predict_sample
-from mvsself.recon.filter import ConsistencyFilter
+from mvsself.recon.filter import ConsistencyFilter, FusedView
 from mvsself.recon.fuse import view_points
 
 
@@ -57,24 +58,24 @@ def predict_depths(
     return out
 
 
-def consistent_pixels(
+def fused_views(
     views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
-) -> dict[int, np.ndarray]:
-    """``{view: (H, W) bool}``: the pixels whose depth passes ``check`` (none for a view without neighbours)."""
+) -> dict[int, FusedView]:
+    """Every view's fused depth and consistent pixels under ``check`` (none for a view without neighbours)."""
     maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
-    return {
-        v: check.kept_pixels(v, maps, pairs) if check.neighbours(pairs, v, views) else np.zeros(view.depth.shape, bool)
-        for v, view in views.items()
-    }
+    return check.fuse_scene(maps, pairs)
 
 
 def fuse_predictions(
     views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
-) -> tuple[PointCloud, dict[int, np.ndarray]]:
-    """The consistent depths of every view as one coloured cloud, and each view's kept pixels."""
-    kept = consistent_pixels(views, pairs, check)
-    fused = [view_points(view.depth, kept[v], view.K, view.cam_T_world, view.image) for v, view in views.items()]
-    if not fused:
-        return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8)), kept
-    cloud = PointCloud(np.concatenate([f.points for f in fused]), np.concatenate([f.colors for f in fused]))
-    return cloud, kept
+) -> tuple[PointCloud, dict[int, FusedView]]:
+    """The fused depths of every view as one coloured cloud (views in order, each view's emitted
+    pixels row-major), and each view's :class:`~mvsself.recon.filter.FusedView`."""
+    fused = fused_views(views, pairs, check)
+    points = [
+        view_points(fused[v].depth, fused[v].emitted, view.K, view.cam_T_world, view.image) for v, view in views.items()
+    ]
+    if not points:
+        return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8)), fused
+    cloud = PointCloud(np.concatenate([f.points for f in points]), np.concatenate([f.colors for f in points]))
+    return cloud, fused

@@ -74,13 +74,19 @@ def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> li
         m = {key[len(f"pseudo/iter{k}/") :]: v for key, v in metrics.items() if key.startswith(f"pseudo/iter{k}/")}
         points = m.get("points")
         row = [str(k), _fmt(m.get("kept_fraction"), True), f"{int(points):,}" if points is not None else "–"]
-        row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err"))]
-        rows.append(row + [_fmt(m.get(threshold_name(t)), True) for t in thresholds])
+        row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err")), _fmt(m.get("model_abs_err"))]
+        row += [_fmt(m.get(threshold_name(t)), True) for t in thresholds]
+        row += [_fmt(m.get(f"model_{threshold_name(t)}"), True) for t in thresholds[:1]]
+        rows.append(row)
     if not any(cell != "–" for row in rows for cell in row[1:]):
         return []
-    header = ["round", "kept by filter", "fused points", "coverage", "label abs err"]
-    header += [f"within {t:g}" for t in thresholds]
-    intro = "Coverage of the training views and error against ground truth (never used for training)."
+    header = ["round", "kept by filter", "fused points", "coverage", "label abs err", "model abs err"]
+    header += [f"within {t:g}" for t in thresholds] + [f"model within {t:g}" for t in thresholds[:1]]
+    intro = (
+        "Coverage of the training views and error against ground truth (never used for training); the model "
+        "columns are the depths the round's labels were made from, on the same labelled pixels at the label "
+        "size: self-training can only help where the labels beat them."
+    )
     return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
 
 

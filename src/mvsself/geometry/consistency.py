@@ -13,6 +13,8 @@ depth" neighbour would drag the interpolated depth towards 0).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -21,10 +23,19 @@ from mvsself.geometry.cameras import pixel_to_grid, project, transform_points, u
 from mvsself.geometry.warping import relative_pose
 
 
-def reproject_depth(
+class Reprojection(NamedTuple):
+    """A reference depth map seen through ``N`` source depth maps (see :func:`reproject`)."""
+
+    depth: Tensor  # (N, H, W) d_ji: z in the reference camera of the source's point at x_j
+    valid: Tensor  # (N, H, W) bool: where the other fields mean something
+    uv_src: Tensor  # (N, H, W, 2) x_j: where each reference pixel projects in source j
+    uv_ref: Tensor  # (N, H, W, 2) where the source's point at x_j projects back in the reference
+
+
+def reproject(
     depth_ref: Tensor, K_ref: Tensor, ref_T_world: Tensor, depth_src: Tensor, K_src: Tensor, src_T_world: Tensor
-) -> tuple[Tensor, Tensor]:
-    """``d_ji``: the source depth maps seen back in the reference view.
+) -> Reprojection:
+    """The reference depth map ``D_i`` checked against ``N`` source depth maps ``D_j``.
 
     Args:
         depth_ref: ``(H, W)`` reference depth ``D_i`` (0 = none); ``K_ref`` ``(3, 3)`` and
@@ -32,9 +43,8 @@ def reproject_depth(
         depth_src: ``(N, Hs, Ws)`` depth maps of ``N`` source views ``D_j``; ``K_src``
             ``(N, 3, 3)``, ``src_T_world`` ``(N, 4, 4)``.
 
-    Returns:
-        ``d_ji`` ``(N, H, W)`` and ``valid`` ``(N, H, W)`` bool: the reference pixel has a depth,
-        projects in front of source ``j`` and inside it, and all four source neighbours have one.
+    ``valid``: the reference pixel has a depth, projects in front of source ``j`` and inside it,
+    and all four source neighbours have one.
     """
     N, Hs, Ws = depth_src.shape
     H, W = depth_ref.shape
@@ -56,7 +66,17 @@ def reproject_depth(
     points_j = (uv1 @ torch.linalg.inv(K_src).unsqueeze(1).transpose(-1, -2)) * depth_j.unsqueeze(-1)
     ref_T_src = relative_pose(src_T_world, ref_T_world.expand_as(src_T_world))
     points_back = transform_points(ref_T_src, points_j.reshape(N, H * W, 3))
-    return points_back[..., 2].reshape(N, H, W), valid
+    uv_back, z_back = project(points_back, K_ref)
+    valid = valid & (z_back > 0).reshape(N, H, W)
+    return Reprojection(z_back.reshape(N, H, W), valid, uv_j, uv_back.reshape(N, H, W, 2))
+
+
+def reproject_depth(
+    depth_ref: Tensor, K_ref: Tensor, ref_T_world: Tensor, depth_src: Tensor, K_src: Tensor, src_T_world: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``d_ji`` ``(N, H, W)`` and ``valid`` of :func:`reproject`: the source depth maps seen back in the reference."""
+    r = reproject(depth_ref, K_ref, ref_T_world, depth_src, K_src, src_T_world)
+    return r.depth, r.valid
 
 
 def reprojection_error(

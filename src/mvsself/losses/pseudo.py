@@ -1,4 +1,4 @@
-"""Depth supervision by labels (paper eq. 1): ``l_pseudo = sum_l mean_valid |D_label^l - D^l|``.
+"""Depth supervision by labels (paper eq. 1): ``l_pseudo = sum_l mean_valid |D_label^l - D^l|`` (or smooth L1).
 
 The label ``(B, H, W)`` (0 = no label) is resampled to each level by nearest neighbour at the
 level's pixel centres (never blending depths across an edge); each level's L1 is a mean over
@@ -21,13 +21,28 @@ def label_at(label: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class PseudoDepthLoss(nn.Module):
+    """``kind="l1"`` (the paper's eq. 1) or ``"smooth_l1"`` (the reference code's training loss,
+    ``F.smooth_l1_loss`` with ``beta`` in scene units: quadratic below it, L1 above)."""
+
+    def __init__(self, kind: str = "l1", beta: float = 1.0) -> None:
+        super().__init__()
+        if kind not in ("l1", "smooth_l1"):
+            raise ValueError(f"pseudo-label loss must be 'l1' or 'smooth_l1', got {kind!r}")
+        if not beta > 0:
+            raise ValueError(f"smooth-L1 beta must be positive, got {beta}")
+        self.kind, self.beta = kind, float(beta)
+
     def forward(self, depths: list[Tensor], label: Tensor) -> dict[str, Tensor]:
         """``depths``: per level ``(B, H_l, W_l)``, level 0 first. Returns ``level<l>`` terms and ``total``."""
         terms: dict[str, Tensor] = {}
         for level, depth in enumerate(depths):
             target = label_at(label.to(depth.dtype), depth.shape[-2:])
             valid = target > 0
-            error = torch.where(valid, (depth - target).abs(), torch.zeros_like(depth))
+            gap = torch.where(valid, depth - target, torch.zeros_like(depth))
+            if self.kind == "l1":
+                error = gap.abs()
+            else:
+                error = F.smooth_l1_loss(gap, torch.zeros_like(gap), reduction="none", beta=self.beta)
             terms[f"level{level}"] = error.sum() / valid.sum().clamp_min(1)
         terms["total"] = torch.stack(list(terms.values())).sum()
         terms["labelled"] = (label > 0).float().mean()

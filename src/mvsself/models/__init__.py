@@ -1,7 +1,13 @@
 """Networks: CVP-MVSNet (the backbone) and loading of its checkpoints."""
 
 from mvsself.models.batch import forward_batch
-from mvsself.models.checkpoint import extract_state_dict, load_reference_checkpoint, strip_prefix
+from mvsself.models.checkpoint import (
+    extract_state_dict,
+    load_reference_checkpoint,
+    load_weights,
+    read_checkpoint,
+    strip_prefix,
+)
 from mvsself.models.cvp_mvsnet import (
     CVPMVSNet,
     CVPMVSNetOutput,
@@ -20,7 +26,9 @@ __all__ = [
     "forward_batch",
     "level_intrinsics",
     "load_reference_checkpoint",
+    "load_weights",
     "photometric_confidence",
+    "read_checkpoint",
     "strip_prefix",
     "variance_cost",
     "variance_cost_pieces",

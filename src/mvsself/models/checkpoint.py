@@ -22,9 +22,18 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from mvsself.io.atomic import atomic_write
+from mvsself.io.errors import MVSFormatError
 from mvsself.models.cvp_mvsnet import CVPMVSNet
 
-__all__ = ["extract_state_dict", "load_reference_checkpoint", "strip_prefix"]
+__all__ = [
+    "extract_state_dict",
+    "load_reference_checkpoint",
+    "load_weights",
+    "read_checkpoint",
+    "strip_prefix",
+    "write_weights",
+]
 
 _ANCHOR = "featurePyramid.conv0aa.0.weight"
 
@@ -81,3 +90,50 @@ def load_reference_checkpoint(
     model = CVPMVSNet(**model_kwargs)
     model.load_state_dict(extract_state_dict(checkpoint, prefix), strict=True)
     return model
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> Any:
+    """``torch.load`` with the safe unpickler; a missing file or one that is no PyTorch checkpoint
+    raises an error that names the file and says which (and never suggests unsafe loading)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path}: no such file")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # UnpicklingError, RuntimeError or EOFError by what is wrong; their text
+        # advises unsafe loading, so only the kind is passed on
+        kind = type(error).__name__
+        raise MVSFormatError(path, f"not a PyTorch checkpoint of plain tensors (torch.load: {kind})") from None
+
+
+def load_weights(net: torch.nn.Module, path: str | Path, prefix: str | None = None) -> torch.nn.Module:
+    """``net`` loaded strictly from the checkpoint file ``path`` (any format :func:`extract_state_dict`
+    reads); errors name the file and what is wrong (no CVP-MVSNet weights, missing or unexpected keys,
+    other shapes: another architecture)."""
+    checkpoint = read_checkpoint(path)
+    try:
+        state = extract_state_dict(checkpoint, prefix)
+    except (KeyError, TypeError) as error:
+        raise MVSFormatError(path, f"not a CVP-MVSNet checkpoint: {error.args[0]}") from None
+    missing = sorted(set(net.state_dict()) - set(state))
+    unexpected = sorted(set(state) - set(net.state_dict()))
+    if missing or unexpected:
+        parts = [f"{len(missing)} missing ({', '.join(missing[:3])}...)" if missing else ""]
+        parts += [f"{len(unexpected)} unexpected ({', '.join(unexpected[:3])}...)" if unexpected else ""]
+        raise MVSFormatError(path, f"weights of another architecture: keys {'; '.join(p for p in parts if p)}")
+    shapes = [k for k, v in net.state_dict().items() if tuple(state[k].shape) != tuple(v.shape)]
+    if shapes:
+        k = shapes[0]
+        raise MVSFormatError(
+            path,
+            f"weights of another architecture: {len(shapes)} tensors of other shapes, e.g. {k} "
+            f"{tuple(state[k].shape)} instead of {tuple(net.state_dict()[k].shape)} (check the model config)",
+        )
+    net.load_state_dict(state, strict=True)
+    return net
+
+
+def write_weights(path: str | Path, net: torch.nn.Module, stage: str) -> None:
+    """``{"state_dict", "stage"}`` to ``path`` atomically: a kill leaves the old file or the whole new one."""
+    with atomic_write(path) as f:
+        torch.save({"state_dict": net.state_dict(), "stage": stage}, f)

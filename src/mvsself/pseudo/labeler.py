@@ -34,7 +34,15 @@ from mvsself.data.transforms import resize_camera, resize_depth
 from mvsself.eval.depth_metrics import threshold_name
 from mvsself.io import read_pfm
 from mvsself.pseudo.manifest import StageDir
-from mvsself.pseudo.stages import Fusion, filter_depths, fuse_scene, infer_depths, label_scene, surface_scene
+from mvsself.pseudo.stages import (
+    Fusion,
+    filter_depths,
+    fuse_scene,
+    infer_depths,
+    inferred_paths,
+    label_scene,
+    surface_scene,
+)
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
@@ -152,9 +160,9 @@ class PseudoLabeler:
         )
 
         def run_filter(mine: list[tuple[int, int]]) -> dict:
-            by_scene: dict[int, list[int]] = {}
+            by_scene: dict[int, list[int] | None] = {}
             for i, v in mine:
-                by_scene.setdefault(i, []).append(v)
+                by_scene[i] = None if v is None else [*by_scene.get(i, []), v]
             counts = [
                 filter_depths(scenes[i], infer.path, filtering.path, self.filter, device, views)
                 for i, views in _bar(list(by_scene.items()), "filter", progress)
@@ -165,7 +173,10 @@ class PseudoLabeler:
             counts = _add_counts(parts)
             return {"kept_fraction": counts["kept"] / max(counts["pixels"], 1)}
 
-        view_items = [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
+        if self.filter is not None and self.filter.unique:  # a view depends on those before it: whole scenes
+            view_items = [(i, None) for i in range(len(scenes))]
+        else:
+            view_items = [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
         summaries["filter"] = _run_stage(filtering, view_items, run_filter, kept_fraction)
 
         mesh_dir, upstream = None, {"filter": filtering.fingerprint}
@@ -222,7 +233,8 @@ class PseudoLabeler:
         def sources_and_quality(parts: list[dict]) -> dict:
             sources = _merge(parts)
             # over every scene once all are rendered, in one order: the same sums however the work was shared
-            return {"sources": {n: sources[n] for n in names}, **self.label_quality(scenes, cameras, labels.path)}
+            quality = self.label_quality(scenes, cameras, labels.path, infer.path)
+            return {"sources": {n: sources[n] for n in names}, **quality}
 
         summaries["render"] = _run_stage(labels, scenes, run_labels, sources_and_quality)
 
@@ -231,13 +243,22 @@ class PseudoLabeler:
         if "fuse" in summaries:
             metrics["points"] = summaries["fuse"]["points"]
         quality = ("coverage", "abs_err", *(threshold_name(t) for t in self.label_thresholds))
+        quality += tuple(f"model_{name}" for name in quality[1:])
         metrics.update({k: summaries["render"][k] for k in quality if k in summaries["render"]})
         return RoundResult(labels.path, metrics)
 
-    def label_quality(self, scenes: list[Scene], cameras: dict, labels_dir: Path) -> dict[str, float]:
-        """Coverage (labelled share of pixels) and, against ground truth where it exists, the label error."""
+    def label_quality(
+        self, scenes: list[Scene], cameras: dict, labels_dir: Path, infer_dir: Path | None = None
+    ) -> dict[str, float]:
+        """Coverage (labelled share of pixels) and, against ground truth where it exists, the label error
+        and -- on the same labelled pixels -- the error of the depths the labels were made from
+        (``infer_dir``'s, resampled to the label size): self-training can only help where the labels
+        beat the model. Ground truth is never used for training."""
         labelled = pixels = compared = 0
-        abs_sum, within = 0.0, np.zeros(len(self.label_thresholds))
+        sums = {
+            "label": [0.0, np.zeros(len(self.label_thresholds))],
+            "model": [0.0, np.zeros(len(self.label_thresholds))],
+        }
         for scene in scenes:
             for v in sorted(scene.pairs):
                 label = read_pfm(pseudo_label_path(labels_dir, scene.name, v))
@@ -245,16 +266,30 @@ class PseudoLabeler:
                 gt_path = scene.views[v].depth
                 if gt_path is None:
                     continue
-                gt = resize_depth(read_pfm(gt_path), (label.shape[1], label.shape[0]))
+                size = (label.shape[1], label.shape[0])
+                gt = resize_depth(read_pfm(gt_path), size)
                 both = (label > 0) & (gt > 0)
-                error = np.abs(label[both] - gt[both]).astype(np.float64)
-                abs_sum += error.sum()
-                within += [(error <= t).sum() for t in self.label_thresholds]
+                estimates = {"label": label}
+                if infer_dir is not None:
+                    estimates["model"] = resize_depth(read_pfm(inferred_paths(infer_dir, scene.name, v)[0]), size)
+                for name, estimate in estimates.items():
+                    error = np.abs(estimate[both] - gt[both]).astype(np.float64)
+                    sums[name][0] += error.sum()
+                    sums[name][1] += [(error <= t).sum() for t in self.label_thresholds]
                 compared += both.sum()
         out = {"coverage": labelled / max(pixels, 1)}
         if compared:
-            out["abs_err"] = abs_sum / compared
-            out.update({threshold_name(t): float(within[i] / compared) for i, t in enumerate(self.label_thresholds)})
+            for name, prefix in (("label", ""), ("model", "model_")):
+                if name == "model" and infer_dir is None:
+                    continue
+                abs_sum, within = sums[name]
+                out[f"{prefix}abs_err"] = abs_sum / compared
+                out.update(
+                    {
+                        f"{prefix}{threshold_name(t)}": float(within[i] / compared)
+                        for i, t in enumerate(self.label_thresholds)
+                    }
+                )
         return out
 
     def _light(self, datamodule: MVSDataModule, scenes: list[Scene]) -> int:

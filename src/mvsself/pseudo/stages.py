@@ -6,7 +6,7 @@ its own folder through :class:`~mvsself.pseudo.manifest.StageDir`, one atomicall
 per item, so a killed round resumes where it stopped. File names, per scene ``S``::
 
     infer/S/{view:08d}_depth.pfm  _conf.pfm  _cam.txt   depth, confidence and the camera they were inferred with
-    filter/S/{view:08d}.pfm                            kept depths (0 = filtered out)
+    filter/S/{view:08d}.pfm                            fused depths (0 = filtered out)
     fuse/S.ply                                         points, colours, normals
     surface/S.ply                                      triangle mesh (absent when the scene was skipped)
     labels/S/{view:08d}.pfm                            pseudo labels at training resolution (0 = no label)
@@ -93,30 +93,39 @@ def filter_depths(
     device: torch.device,
     views: Sequence[int] | None = None,
 ) -> dict:
-    """Keep the multi-view consistent depths of every view of ``scene`` or of ``views`` (``params=None``: keep all).
+    """Fused depths (0 = filtered out) of every view of ``scene`` or of ``views`` (``params=None``: keep all).
 
     Reads the inferred maps of those views and of their neighbours only: a view's result is the
-    same whichever others are filtered with it.
+    same whichever others are filtered with it -- except with ``params.unique``, where a view
+    depends on the views before it, so the whole scene is fused (in view order) and ``views`` is ignored.
     """
     every = sorted(scene.pairs)
-    views = every if views is None else list(views)
-    needed = set(views)
+    unique = params is not None and params.unique
+    views = every if views is None or unique else list(views)
+    path = lambda v: out_dir / scene.name / f"{v:08d}.pfm"  # noqa: E731
+    todo = [v for v in views if not path(v).is_file()]
+    needed = set(every if unique and todo else todo)
     if params is not None:
-        for v in views:
+        for v in list(needed):
             needed.update(params.neighbours(scene.pairs, v, every))
     maps = {}
     for v in sorted(needed):
         depth, confidence, camera = _load_inferred(infer_dir, scene.name, v)
         maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
+    if params is None:
+        fused = {v: np.where(maps[v][0] > 0, maps[v][0], 0).astype(np.float32) for v in todo}
+    elif todo:
+        results = params.fuse_scene(maps, scene.pairs, device, every if unique else todo)
+        fused = {v: results[v].depth for v in todo}
+    else:
+        fused = {}
     kept_pixels = total = 0
     for v in views:
-        path = out_dir / scene.name / f"{v:08d}.pfm"
-        depth = maps[v][0]
-        if path.is_file():
-            kept = read_pfm(path) > 0
+        if v in fused:
+            write_pfm(path(v), fused[v])
+            kept = fused[v] > 0
         else:
-            kept = depth > 0 if params is None else params.kept_pixels(v, maps, scene.pairs, device)
-            write_pfm(path, np.where(kept, depth, 0).astype(np.float32))
+            kept = read_pfm(path(v)) > 0
         kept_pixels += int(kept.sum())
         total += kept.size
     return {"kept": kept_pixels, "pixels": total}

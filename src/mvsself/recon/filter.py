@@ -1,37 +1,80 @@
-"""Multi-view consistency filtering of depth maps (pseudo labels and test-time fusion share it).
+"""Multi-view depth fusion: the one primitive that pseudo labels and test-time fusion share.
 
-A pixel ``x`` of view ``i`` is kept iff more than ``n_min`` of its neighbour views ``j`` agree
-with it, ``r_ji(x) <= r_max`` (paper sec. 3.3; see :mod:`mvsself.geometry.consistency`), and,
-when asked, its photometric confidence is at least ``min_confidence`` (the reference fusion
-used 0.8). ``r_max`` is in scene units, or a fraction of ``D_i(x)`` with ``relative=True`` (for
-scenes without metric units, e.g. Tanks and Temples).
+A pixel ``x`` of view ``i`` with depth ``D_i(x)`` is checked against each of its neighbour views
+``j`` (:func:`~mvsself.geometry.consistency.reproject`: ``x`` projects to ``x_j`` in view ``j``,
+whose depth there, brought back into view ``i``, has z-depth ``d_ji(x)`` and lands at pixel
+``x'``). View ``j`` *agrees* when every test that is switched on passes:
+
+* ``r_max`` (paper sec. 3.3): the depth re-projection error ``|D_i(x) - d_ji(x)| <= r_max``, in
+  scene units, or a fraction of ``D_i(x)`` with ``relative=True`` (scenes without metric units);
+* ``pixel_max`` (MVSNet's fusion: 1 px): the pixel re-projection distance ``|x - x'| <= pixel_max``;
+* ``disparity_max`` (fusibile, used by the reference CVP-MVSNet: 0.13 px): the disparity
+  difference ``f b |1 / D_i(x) - 1 / d_ji(x)| <= disparity_max`` with ``f`` the reference focal
+  length in pixels and ``b`` the distance between the two camera centres.
+
+``x`` is kept when more than ``n_min`` views agree, among its best ``n_neighbors`` sources of
+``pair.txt`` (``None``: every other view), and, when asked, its photometric confidence is at
+least ``min_confidence`` (the reference: 0.8). A kept pixel's fused depth is ``D_i(x)``, or with
+``average=True`` the mean of ``D_i(x)`` and the agreeing ``d_ji(x)``: the average of the
+consistent matches along the reference ray (as MVSNet's fusion averages them), so noise that
+the views do not share falls by about ``sqrt(1 + agreeing)``. With ``unique=True`` the views
+of a scene are fused in order and a pixel that an earlier view's kept pixel was matched with
+(the source pixel nearest ``x_j``) is not emitted again (fusibile: each pixel used once), so a
+surface seen by many views is not stacked many times over.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from mvsself.geometry.consistency import reprojection_error
+from mvsself.geometry.cameras import camera_centers, pixel_grid
+from mvsself.geometry.consistency import reproject
+
+# {view: (depth (H, W), K (3, 3), cam_T_world (4, 4), confidence (H, W) or None)}, numpy
+DepthMaps = dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]
+Pairs = dict[int, list[tuple[int, float]]]
+
+
+@dataclass
+class FusedView:
+    """One view's result: ``depth`` (H, W) fused depth where emitted (0 elsewhere), ``consistent``
+    (H, W) bool where the checks passed (before ``unique`` removed pixels used already)."""
+
+    depth: np.ndarray
+    consistent: np.ndarray
+
+    @property
+    def emitted(self) -> np.ndarray:
+        return self.depth > 0
 
 
 @dataclass(frozen=True)
 class ConsistencyFilter:
-    r_max: float = 2.0
+    r_max: float | None = 2.0
     n_min: int = 2
     relative: bool = False
     # Neighbours of a view: its best `n_neighbors` source views in pair.txt (null = every other view).
     n_neighbors: int | None = 10
     min_confidence: float | None = None
-    # Source views compared at once (bounds memory: about 60 bytes per reference pixel and view).
+    pixel_max: float | None = None
+    disparity_max: float | None = None
+    average: bool = False
+    unique: bool = False
+    # Source views compared at once (bounds memory: about 80 bytes per reference pixel and view).
     chunk_views: int = 4
 
     def __post_init__(self) -> None:
-        if not self.r_max > 0:
-            raise ValueError(f"r_max must be positive, got {self.r_max}")
+        for name in ("r_max", "pixel_max", "disparity_max"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be positive or null, got {value}")
+        if self.r_max is None and self.pixel_max is None and self.disparity_max is None:
+            raise ValueError("set at least one of r_max, pixel_max and disparity_max")
         if self.n_min < 0:
             raise ValueError(f"n_min must be >= 0, got {self.n_min}")
         if self.n_neighbors is not None and self.n_neighbors < 1:
@@ -39,13 +82,13 @@ class ConsistencyFilter:
         if self.min_confidence is not None and not 0 <= self.min_confidence <= 1:
             raise ValueError(f"min_confidence must be in [0, 1] or null, got {self.min_confidence}")
 
-    def neighbours(self, pairs: dict[int, list[tuple[int, float]]], view: int, available) -> list[int]:
+    def neighbours(self, pairs: Pairs, view: int, available) -> list[int]:
         """The views ``view`` is checked against: its best ``n_neighbors`` sources, or every other view."""
         if self.n_neighbors is None:
             return [u for u in sorted(pairs) if u != view and u in available]
-        return [s for s, _ in pairs[view] if s in available][: self.n_neighbors]
+        return [s for s, _ in pairs.get(view, []) if s in available][: self.n_neighbors]
 
-    def consistent_views(
+    def agreement(
         self,
         depth_ref: Tensor,
         K_ref: Tensor,
@@ -53,15 +96,37 @@ class ConsistencyFilter:
         depth_src: Tensor,
         K_src: Tensor,
         src_T_world: Tensor,
-    ) -> Tensor:
-        """``(H, W)`` int: how many of the ``N`` source views (shapes as in ``reprojection_error``) agree."""
-        count = torch.zeros(depth_ref.shape, dtype=torch.int32, device=depth_ref.device)
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Which of the ``N`` source views agree with each reference pixel (shapes as in ``reproject``).
+
+        Returns ``agree`` ``(N, H, W)`` bool, ``d_ji`` ``(N, H, W)`` and ``x_j`` ``(N, H, W, 2)``.
+        """
+        agree, depth_back, uv_src = [], [], []
+        center_ref = camera_centers(ref_T_world)
         for s in range(0, depth_src.shape[0], self.chunk_views):
             e = slice(s, s + self.chunk_views)
-            error, valid = reprojection_error(depth_ref, K_ref, ref_T_world, depth_src[e], K_src[e], src_T_world[e])
-            limit = self.r_max * depth_ref if self.relative else self.r_max
-            count += (valid & (error <= limit)).sum(0, dtype=torch.int32)
-        return count
+            r = reproject(depth_ref, K_ref, ref_T_world, depth_src[e], K_src[e], src_T_world[e])
+            ok = r.valid
+            if self.r_max is not None:
+                limit = self.r_max * depth_ref if self.relative else self.r_max
+                ok = ok & ((depth_ref - r.depth).abs() <= limit)
+            if self.pixel_max is not None:
+                distance = (r.uv_ref - pixel_grid(*depth_ref.shape, like=depth_ref)).norm(dim=-1)
+                ok = ok & (distance <= self.pixel_max)
+            if self.disparity_max is not None:
+                baseline = (camera_centers(src_T_world[e]) - center_ref).norm(dim=-1).view(-1, 1, 1)
+                tiny = torch.finfo(depth_ref.dtype).tiny
+                inverse_gap = (1 / depth_ref.clamp_min(tiny) - 1 / r.depth.clamp_min(tiny)).abs()
+                ok = ok & (K_ref[0, 0] * baseline * inverse_gap <= self.disparity_max)
+            agree.append(ok)
+            depth_back.append(r.depth)
+            uv_src.append(r.uv_src)
+        return torch.cat(agree), torch.cat(depth_back), torch.cat(uv_src)
+
+    def consistent_views(self, depth_ref, K_ref, ref_T_world, depth_src, K_src, src_T_world) -> Tensor:
+        """``(H, W)`` int: how many of the ``N`` source views agree."""
+        agree, _, _ = self.agreement(depth_ref, K_ref, ref_T_world, depth_src, K_src, src_T_world)
+        return agree.sum(0, dtype=torch.int32)
 
     def keep(self, count: Tensor, confidence: Tensor | None = None) -> Tensor:
         """``(H, W)`` bool from :meth:`consistent_views` counts and an optional confidence map."""
@@ -72,28 +137,58 @@ class ConsistencyFilter:
             kept &= confidence >= self.min_confidence
         return kept
 
-    def kept_pixels(
+    def fuse_view(
         self,
         view: int,
-        maps: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]],
-        pairs: dict[int, list[tuple[int, float]]],
+        maps: DepthMaps,
+        pairs: Pairs,
         device: torch.device | str = "cpu",
-    ) -> np.ndarray:
-        """``(H, W)`` bool of ``view`` among ``maps`` = ``{view: (depth, K, cam_T_world, confidence)}`` (numpy).
+        used: dict[int, np.ndarray] | None = None,
+    ) -> FusedView:
+        """``view`` among ``maps``, checked on ``device`` with its :meth:`neighbours` (none: nothing kept).
 
-        Compared on ``device`` with the view's :meth:`neighbours` in ``maps``; none = nothing kept.
+        With ``used`` (``{view: (H, W) bool}``, see ``unique``): pixels of ``view`` marked there are
+        not emitted, and the source pixels that the emitted ones were matched with are marked.
         """
         depth, K, cam_T_world, confidence = maps[view]
         neighbours = self.neighbours(pairs, view, maps)
         if not neighbours:
-            return np.zeros(depth.shape, bool)
-        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=torch.float32)  # noqa: E731
-        count = self.consistent_views(
-            as_tensor(depth),
-            as_tensor(K),
-            as_tensor(cam_T_world),
-            torch.stack([as_tensor(maps[s][0]) for s in neighbours]),
-            torch.stack([as_tensor(maps[s][1]) for s in neighbours]),
-            torch.stack([as_tensor(maps[s][2]) for s in neighbours]),
+            return FusedView(np.zeros(depth.shape, np.float32), np.zeros(depth.shape, bool))
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=torch.float32)  # noqa: E731
+        depth_ref = t(depth)
+        agree, depth_back, uv_src = self.agreement(
+            depth_ref,
+            t(K),
+            t(cam_T_world),
+            torch.stack([t(maps[s][0]) for s in neighbours]),
+            torch.stack([t(maps[s][1]) for s in neighbours]),
+            torch.stack([t(maps[s][2]) for s in neighbours]),
         )
-        return self.keep(count, None if confidence is None else as_tensor(confidence)).cpu().numpy()
+        count = agree.sum(0, dtype=torch.int32)
+        consistent = self.keep(count, None if confidence is None else t(confidence))
+        emitted = consistent
+        if used is not None and view in used:
+            emitted = emitted & ~torch.from_numpy(used[view]).to(device)
+        fused = depth_ref
+        if self.average:
+            fused = (depth_ref + (depth_back * agree).sum(0)) / (1 + count)
+        if used is not None:
+            matched = agree & emitted
+            for k, s in enumerate(neighbours):
+                h, w = maps[s][0].shape
+                uv = uv_src[k][matched[k]].round().long().cpu().numpy()
+                marks = used.setdefault(s, np.zeros((h, w), bool))
+                marks[uv[:, 1].clip(0, h - 1), uv[:, 0].clip(0, w - 1)] = True
+        out = torch.where(emitted, fused, torch.zeros_like(fused))
+        return FusedView(out.cpu().numpy().astype(np.float32), consistent.cpu().numpy())
+
+    def fuse_scene(
+        self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Iterable[int] | None = None
+    ) -> dict[int, FusedView]:
+        """Every view of ``views`` (default: all of ``maps``) in ascending order (``unique`` depends on it)."""
+        used: dict[int, np.ndarray] | None = {} if self.unique else None
+        return {v: self.fuse_view(v, maps, pairs, device, used) for v in sorted(maps if views is None else views)}
+
+    def kept_pixels(self, view: int, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu") -> np.ndarray:
+        """``(H, W)`` bool: the pixels of ``view`` that pass the checks (``unique`` aside)."""
+        return self.fuse_view(view, maps, pairs, device).consistent

@@ -28,6 +28,7 @@ from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
+from mvsself.recon.filter import FusedView
 from mvsself.tasks.stages import evaluate_held_out, join_launch, prepare_data
 from mvsself.tasks.train import build_net
 from mvsself.types import Scene
@@ -64,17 +65,19 @@ def scene_masks(scene: Scene, views: dict[int, ViewPrediction]) -> dict[int, np.
 
 def gt_free_measures(
     cloud: PointCloud,
-    kept: dict[int, np.ndarray],
+    fused: dict[int, FusedView],
     views: dict[int, ViewPrediction],
     pairs: dict,
     masks: dict[int, np.ndarray] | None,
     photo_sources: int,
 ) -> dict[str, float]:
     """``eval/gt_free.py``'s measures of one scan: consistency, photometric error, mask agreement."""
-    out = consistent_fractions(kept, masks)
+    out = consistent_fractions({v: f.consistent for v, f in fused.items()}, masks)
     out |= scene_photometric_errors(views, pairs, photo_sources, masks)
     if masks is not None:
-        out |= mask_agreement(cloud.points, views, masks, point_origins(kept, views, masks))
+        out |= mask_agreement(
+            cloud.points, views, masks, point_origins({v: f.emitted for v, f in fused.items()}, views, masks)
+        )
     return out
 
 
@@ -162,10 +165,10 @@ def _evaluate_scan(
     """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores
     against ground truth (DTU's or Tanks and Temples', ``None`` without)."""
     write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
-    cloud, kept = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion))
+    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion))
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
-    measures = gt_free_measures(cloud, kept, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
+    measures = gt_free_measures(cloud, fused, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
     result = {"scene": scene.name, "gt_free": measures, "scores": None}
     gt = scene.eval_gt
     if gt.tanks is not None:

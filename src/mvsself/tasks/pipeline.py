@@ -13,12 +13,11 @@ import logging
 import time
 from pathlib import Path
 
-import torch
 from omegaconf import DictConfig, open_dict
 
 from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
-from mvsself.models import extract_state_dict
+from mvsself.models import load_weights
 from mvsself.tasks.evaluate import evaluate_model
 from mvsself.tasks.self_train import self_train
 from mvsself.tasks.stages import prepare_data
@@ -54,7 +53,7 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     gt_cache: dict = {}
     for name, path in stages.items():
         net = build_net(cfg)
-        net.load_state_dict(extract_state_dict(torch.load(path, map_location="cpu", weights_only=True)))
+        load_weights(net, path)
         result = evaluate_model(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
         metrics.update({f"{name}/{k}": v for k, v in result.items()})
     metrics["time/eval_s"] = time.perf_counter() - start

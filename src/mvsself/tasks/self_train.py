@@ -12,6 +12,7 @@ import torch
 from omegaconf import DictConfig
 
 from mvsself.callbacks import PseudoLabelCallback
+from mvsself.losses.pseudo import PseudoDepthLoss
 from mvsself.systems import PseudoSupervisedMVSModule
 from mvsself.tasks.stages import build_trainer, evaluate_held_out, join_launch, prepare_data, save_weights
 from mvsself.tasks.train import build_net
@@ -19,10 +20,13 @@ from mvsself.tasks.train import build_net
 log = logging.getLogger(__name__)
 
 
-def _module(cfg: DictConfig, net: torch.nn.Module, lr: float | None = None) -> PseudoSupervisedMVSModule:
+def _module(
+    cfg: DictConfig, net: torch.nn.Module, lr: float | None = None, loss: str = "l1"
+) -> PseudoSupervisedMVSModule:
     overrides = {"lr": lr} if lr is not None else {}
     return PseudoSupervisedMVSModule(
         net,
+        loss=PseudoDepthLoss(loss),
         optimizer=hydra.utils.instantiate(cfg.optim.optimizer, **overrides),
         scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
         depth_thresholds=cfg.depth_thresholds,
@@ -50,7 +54,7 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
     resume = callback.checkpoint_dir / callback.resume_name if callback.checkpoint_dir else None
     if resume is not None and resume.is_file():
         log.info("self-training: resuming from %s", resume)
-    module = _module(cfg, net, cfg.pseudo.get("lr"))
+    module = _module(cfg, net, cfg.pseudo.get("lr"), cfg.pseudo.get("loss", "l1"))
     trainer.fit(module, datamodule=datamodule, ckpt_path=resume if resume and resume.is_file() else None)
     metrics.update(callback.metrics)
     if evaluate_after:

@@ -16,7 +16,8 @@ from torch.utils.data import DataLoader, Subset
 from mvsself import dist
 from mvsself.data import MVSDataModule
 from mvsself.eval import evaluate_depth
-from mvsself.io import LockBusyError, atomic_write
+from mvsself.io import LockBusyError
+from mvsself.models.checkpoint import write_weights
 
 # how long the other processes of a multi-process launch wait for rank 0 to generate the data
 DATA_WAIT_S = 4 * 3600
@@ -126,8 +127,4 @@ def prepare_data(cfg: DictConfig, metrics: dict) -> MVSDataModule:
 def save_weights(net: torch.nn.Module, path: Path, stage: str) -> None:
     """``{"state_dict", "stage"}`` to ``path``, atomically, by rank 0 alone (the others wait for it)."""
 
-    def save() -> None:
-        with atomic_write(path) as f:
-            torch.save({"state_dict": net.state_dict(), "stage": stage}, f)
-
-    dist.on_rank_zero(save)
+    dist.on_rank_zero(lambda: write_weights(path, net, stage))

@@ -9,7 +9,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from mvsself.models import extract_state_dict
+from mvsself.models import load_weights
 from mvsself.systems import UnsupervisedMVSModule
 from mvsself.tasks.stages import build_trainer, evaluate_held_out, prepare_data, save_weights
 
@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 def build_net(cfg: DictConfig) -> torch.nn.Module:
     net = hydra.utils.instantiate(cfg.model)
     if cfg.ckpt:
-        net.load_state_dict(extract_state_dict(torch.load(cfg.ckpt, map_location="cpu", weights_only=True)))
+        load_weights(net, cfg.ckpt)
         log.info("starting from %s", cfg.ckpt)
     return net
 
