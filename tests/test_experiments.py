@@ -412,8 +412,10 @@ def smoke_config(name: str, tiny, run_dir: Path) -> tuple[DictConfig, str]:
         labeler = cfg.pseudo.callback.labeler
         if labeler.filter is not None:  # a random start network agrees with little: loosen, so pixels get labels
             labeler.filter.r_max, labeler.filter.n_min = (0.5 if labeler.filter.relative else 50.0), 0
+            labeler.filter.min_confidence = None
         if labeler.surface is not None:
             labeler.surface.depth = 6
+            labeler.surface.max_distance = None
         labeler.inference.autocast = "auto"  # bf16 where the CPU has it (the GPU presets' fp32 is slow here)
         if labeler.inference.image_size is not None:
             labeler.inference.image_size = [2 * s for s in tiny_data.generator.image_size]

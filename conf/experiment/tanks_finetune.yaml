@@ -33,6 +33,8 @@ pseudo:
         image_size: null
       filter:
         relative: true
+      surface:
+        max_distance: null   # r_max is relative here, not a distance
 
 hydra:
   run:

@@ -1,9 +1,11 @@
 # Pseudo labels and iterative self-training (paper Algorithm 1). Sweep the filter from the
 # command line: `python run.py -m pseudo.r_max=1,2 pseudo.n_min=1,2`.
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
+# Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
+# (worse than the 6.47 mm it started from), 160 steps brought it to 4.70.
 rounds: 2
 epochs_per_round: 1
-batches_per_epoch: 80
+batches_per_epoch: 120
 # Each outer iteration trains with a fresh optimiser and learning-rate schedule, from: continue (the
 # previous iteration's weights), restart (the unsupervised weights) or scratch (a new random
 # initialisation, as the reference retrains every iteration; it needs init-length rounds).
@@ -66,6 +68,10 @@ callback:
       samples_per_node: 1.5
       linear_fit: false
       min_points: 100
+      # remove the surface farther than this from every fused point (scene units): the sheets Poisson
+      # stretches over holes. Seed-2 round-1 labels: mean error 7.50 -> 3.82 mm, coverage 86 -> 76 %
+      # (null: off). Scenes without metric units (relative r_max) need their own value or null.
+      max_distance: ${pseudo.r_max}
       # Open3D's multi-threaded Poisson builds a slightly different mesh every run; one thread makes
       # the labels (and so the whole pipeline) reproducible. -1: every core, faster, not reproducible.
       n_threads: 1

@@ -1,12 +1,13 @@
 _target_: lightning.Trainer
 accelerator: cpu
 devices: 1
-# CPU-sized: 300 optimiser steps (batch 1, 160x128, 2 sources) take about 7 minutes on 2 cores
-# and cut the held-out depth error of the built-in data ~11x (70.6 -> 6.3 mm with seed 1, 6.5 mm
-# after 250 steps with seed 2; at 150 steps seed 2 was still at 19.9). GPU presets train for epochs.
-max_steps: 200
+# CPU-sized: 150 optimiser steps (batch 1, 128x96, 2 sources, ~1.4 s each on 2 cores) cut the
+# held-out depth error of the built-in data ~8x (70.7 mm untrained); at 128x96 it plateaus by then:
+# 7.30 mm at 125 steps and 7.48 at 250 (seed 1), 7.46 at 100 and 6.47 at 200 (seed 3). GPU presets
+# train for epochs.
+max_steps: 150
 max_epochs: -1
-val_check_interval: 100
+val_check_interval: 75
 # count val_check_interval across epochs (small datasets have fewer than 50 batches an epoch)
 check_val_every_n_epoch: null
 default_root_dir: ${paths.output_dir}

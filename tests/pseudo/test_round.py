@@ -1,5 +1,6 @@
 """A pseudo-label round over files: known answers from an oracle network, resume, skipped scenes."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -185,3 +186,23 @@ def test_a_round_killed_at_any_write_resumes_to_the_same_labels(tiny_synthetic, 
 def _middle(stage_of: list, stage: str) -> int:
     where = [i for i, s in enumerate(stage_of) if s == stage]
     return where[len(where) // 2]
+
+
+def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_same_files(tiny_synthetic, tmp_path):
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    fusing = ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None, average=True, unique=True)
+    result = _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    # the averaged re-projections of exact depths are bilinear reads: exact on planes, within 0.1 at slants
+    assert result.metrics["abs_err"] < 0.1
+    assert result.metrics["model_abs_err"] < 1e-3  # the oracle's own depths, on the same pixels
+    every = _labeler(surface=None, filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
+    plain = every.run(OracleNet(scene), dm, tmp_path / "p", progress=False)
+    assert result.metrics["kept_fraction"] < plain.metrics["kept_fraction"]  # pixels used once
+    filtered = sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))
+    before = {p.name: p.read_bytes() for p in filtered}
+    filtered[-1].unlink()  # killed before the scene's last view was written: the rerun redoes the scene in order
+    manifest = tmp_path / "r" / "filter" / "manifest.json"
+    manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "complete": False}))
+    _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    assert {p.name: p.read_bytes() for p in sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))} == before

@@ -125,3 +125,16 @@ def test_a_plane_mesh_renders_to_the_analytic_depth_and_range_clips():
     depth = render_depth(plane, K, T, 64, 48)
     np.testing.assert_allclose(depth, 700.0, atol=1e-3)
     assert (render_depth(plane, K, T, 64, 48, depth_range=(100.0, 650.0)) == 0).all()
+
+
+def test_max_distance_removes_the_surface_poisson_invents_over_a_hole():
+    cloud = _sphere_cloud()
+    keep = cloud.points[:, 2] < 500 + 25  # the cap above z = 525 left out: Poisson closes it anyway
+    holed = PointCloud(cloud.points[keep], None, cloud.normals[keep])
+    closed = PoissonSurface(depth=6, density_quantile=0.0)(holed)
+    trimmed = PoissonSurface(depth=6, density_quantile=0.0, max_distance=3.0)(holed)
+    assert (closed.vertices[:, 2] > 540).any()  # the invented lid
+    assert not (trimmed.vertices[:, 2] > 530).any()
+    assert (trimmed.vertices[:, 2] < 510).mean() > 0.6  # the supported part stays
+    with pytest.raises(ValueError, match="max_distance"):
+        PoissonSurface(max_distance=0)

@@ -3,7 +3,9 @@
 Every parameter is passed to Open3D; vertices whose Poisson density (how many samples
 support them) is below the ``density_quantile`` of all densities are trimmed with their
 triangles, which removes the surface Poisson invents far from the data (the reference
-pipeline trimmed the lowest 5 %).
+pipeline trimmed the lowest 5 %). ``max_distance`` (scene units, off by default) also removes
+every vertex farther than that from the nearest input point: the sheets Poisson stretches across
+holes and around the scene, which density alone leaves in where many points are near.
 """
 
 from __future__ import annotations
@@ -31,12 +33,15 @@ class PoissonSurface:
     linear_fit: bool = False
     min_points: int = 100
     n_threads: int = -1
+    max_distance: float | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.depth <= 16:
             raise ValueError(f"Poisson octree depth must be in 1..16, got {self.depth}")
         if not 0 <= self.density_quantile < 1:
             raise ValueError(f"density_quantile must be in [0, 1), got {self.density_quantile}")
+        if self.max_distance is not None and not self.max_distance > 0:
+            raise ValueError(f"max_distance must be positive or null, got {self.max_distance}")
 
     def __call__(self, cloud: PointCloud) -> Mesh:
         if len(cloud.points) < self.min_points:
@@ -58,6 +63,10 @@ class PoissonSurface:
         densities = np.asarray(densities)
         if self.density_quantile > 0 and len(densities):
             mesh.remove_vertices_by_mask(densities < np.quantile(densities, self.density_quantile))
+        if self.max_distance is not None and len(mesh.vertices):
+            vertices = o3d.geometry.PointCloud(mesh.vertices)
+            distance = np.asarray(vertices.compute_point_cloud_distance(pcd))
+            mesh.remove_vertices_by_mask(distance > self.max_distance)
         vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
         if len(triangles) == 0:
             raise EmptyCloudError(f"Poisson made no surface from {len(cloud.points)} points")
