@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test run lint
+.PHONY: setup test test-slow run lint
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml
@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(VENV)/bin/python -m pytest -q
+
+# the long end-to-end and multi-process tests (minutes each)
+test-slow: setup
+	$(VENV)/bin/python -m pytest -q -m slow
 
 run: setup
 	$(VENV)/bin/python run.py

@@ -181,6 +181,7 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     assert again["time/self_train_s"] < metrics["time/self_train_s"]
 
 
+@pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
 def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
     import torch
 

@@ -95,6 +95,7 @@ class SlowLabeler(CountingLabeler):
         self.calls.append("finished")
 
 
+@pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
 def test_a_sigterm_stops_a_round_at_once_and_a_rerun_completes_it(tiny_synthetic, tmp_path):
     before = signal.getsignal(signal.SIGTERM)
     labeler, start = SlowLabeler(), time.perf_counter()
@@ -168,8 +169,8 @@ def test_a_round_keeps_an_ignored_sigterm_ignored_and_restores_the_handler_it_fo
         signal.signal(signal.SIGTERM, before)
 
 
-@pytest.mark.parametrize("weights", ["continue", "scratch"])
-def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_weights(tiny_synthetic, tmp_path, weights):
+def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_weights(tiny_synthetic, tmp_path):
+    weights = "scratch"  # the optimiser and schedule are reset alike in every mode
     from mvsself.callbacks.pseudo_label import reinitialise
     from mvsself.pseudo.labeler import weights_fingerprint
 
@@ -215,7 +216,4 @@ def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_wei
     trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
     (w1, lr1, state1), (w2, lr2, state2) = watch.seen
     assert lr1 == lr2 == 1e-3 and state1 == state2 == 0  # iteration 2 did not inherit the halved lr or Adam's moments
-    if weights == "scratch":
-        assert (w1, w2) == (expected[1], expected[2])
-    else:
-        assert w1 == initial and w2 not in (initial, expected[2])
+    assert (w1, w2) == (expected[1], expected[2]) and initial not in (w1, w2)

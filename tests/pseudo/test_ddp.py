@@ -304,6 +304,7 @@ def two_test_scans(tmp_path_factory):
     return root, cfg
 
 
+@pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
 def test_evaluation_on_two_ranks_scores_what_one_process_scores(two_test_scans, tmp_path):
     """``task=eval`` under torchrun: each rank its half of the held-out views and one whole test scan;
     the metrics, maps and clouds are one process's."""
