@@ -10,7 +10,7 @@ generator:
   test_scans: [5]
   n_views: 25
   image_size: [128, 96]    # training resolution (width, height); 160x128 in the paper (see the README)
-  hr_factor: 2             # high-resolution images for HRR: 320x256
+  hr_factor: 2             # high-resolution images for HRR: 256x192
   supersample: 1
   n_lights: 7
   test_light: 3
