@@ -116,6 +116,23 @@ def test_bad_callback_settings():
         PseudoLabelCallback(CountingLabeler(), root="x", rounds=0)
 
 
+def _fit_two_one_batch_epochs(tmp_path, tiny_synthetic, module, callbacks) -> None:
+    """Two outer iterations of one batch each, no validation, nothing written but the rounds."""
+    trainer = L.Trainer(
+        max_epochs=2,
+        limit_train_batches=1,
+        limit_val_batches=0,
+        reload_dataloaders_every_n_epochs=1,
+        callbacks=callbacks,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
+
+
 def test_restart_mode_starts_every_iteration_from_the_initial_weights(tiny_synthetic, tmp_path):
     from mvsself.pseudo.labeler import weights_fingerprint
 
@@ -133,20 +150,8 @@ def test_restart_mode_starts_every_iteration_from_the_initial_weights(tiny_synth
     callback = PseudoLabelCallback(
         CountingLabeler(), root=str(tmp_path / "p"), rounds=2, weights="restart", progress=False
     )
-    trainer = L.Trainer(
-        max_epochs=2,
-        limit_train_batches=1,
-        limit_val_batches=0,
-        reload_dataloaders_every_n_epochs=1,
-        callbacks=[callback, watch],
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
-    )
     module = PseudoSupervisedMVSModule(net, optimizer=lambda params: torch.optim.Adam(params, 1e-3))
-    trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
+    _fit_two_one_batch_epochs(tmp_path, tiny_synthetic, module, [callback, watch])
     assert watch.at_epoch_start == [initial, initial]
     assert weights_fingerprint(net) != initial
 
@@ -170,7 +175,7 @@ def test_a_round_keeps_an_ignored_sigterm_ignored_and_restores_the_handler_it_fo
 
 
 def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_weights(tiny_synthetic, tmp_path):
-    weights = "scratch"  # the optimiser and schedule are reset alike in every mode
+    # scratch: new weights each iteration; the optimiser and schedule are reset alike in every mode
     from mvsself.callbacks.pseudo_label import reinitialise
     from mvsself.pseudo.labeler import weights_fingerprint
 
@@ -194,26 +199,14 @@ def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_wei
         expected[seed] = weights_fingerprint(probe)
     watch = Watch()
     callback = PseudoLabelCallback(
-        CountingLabeler(), root=str(tmp_path / "p"), rounds=2, weights=weights, progress=False
-    )
-    trainer = L.Trainer(
-        max_epochs=2,
-        limit_train_batches=1,
-        limit_val_batches=0,
-        reload_dataloaders_every_n_epochs=1,
-        callbacks=[callback, watch],
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
+        CountingLabeler(), root=str(tmp_path / "p"), rounds=2, weights="scratch", progress=False
     )
     module = PseudoSupervisedMVSModule(
         net,
         optimizer=lambda params: torch.optim.Adam(params, 1e-3),
         scheduler=lambda opt: torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[1], gamma=0.5),
     )
-    trainer.fit(module, datamodule=tiny_datamodule(tiny_synthetic))
+    _fit_two_one_batch_epochs(tmp_path, tiny_synthetic, module, [callback, watch])
     (w1, lr1, state1), (w2, lr2, state2) = watch.seen
     assert lr1 == lr2 == 1e-3 and state1 == state2 == 0  # iteration 2 did not inherit the halved lr or Adam's moments
     assert (w1, w2) == (expected[1], expected[2]) and initial not in (w1, w2)

@@ -188,7 +188,3 @@ class ConsistencyFilter:
         """Every view of ``views`` (default: all of ``maps``) in ascending order (``unique`` depends on it)."""
         used: dict[int, np.ndarray] | None = {} if self.unique else None
         return {v: self.fuse_view(v, maps, pairs, device, used) for v in sorted(maps if views is None else views)}
-
-    def kept_pixels(self, view: int, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu") -> np.ndarray:
-        """``(H, W)`` bool: the pixels of ``view`` that pass the checks (``unique`` aside)."""
-        return self.fuse_view(view, maps, pairs, device).consistent
