@@ -22,6 +22,8 @@ task: pipeline
 seed: 1
 # A checkpoint to start from or evaluate (task=eval).
 ckpt: null
+# The metric an optimising sweeper reads from each job (e.g. iter2/pcd/overall; null: none), see conf/sweep/.
+optimized_metric: null
 # A non-finite training loss: raise (stop, naming the batch) or skip (drop the batch, count it).
 on_nonfinite_loss: raise
 # Depth-error thresholds (scene units) of the depth/within_<t> metrics.

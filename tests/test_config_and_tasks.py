@@ -1,6 +1,7 @@
 """Every config composes and instantiates; the command line and tasks behave as documented."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -123,6 +124,24 @@ def test_unknown_task(tmp_path):
     assert set(TASKS) == {"generate", "train_unsup", "train_sup", "self_train", "pseudo", "eval", "pipeline", "summary"}
 
 
+@pytest.mark.parametrize(("key", "value"), [("weights", "warm"), ("loss", "l2")])
+def test_self_training_choices_are_refused_before_any_work(tmp_path, key, value):
+    cfg = _compose([f"pseudo.{key}={value}", f"data.root={tmp_path / 'nothing'}"])
+    with pytest.raises(ValueError, match=rf"pseudo\.{key} must be one of .*got '{value}'"):
+        run_task(cfg, run_dir=tmp_path / "run")
+    assert not (tmp_path / "nothing").exists()  # no data generated, nothing trained
+
+
+def test_the_optimized_metric_is_what_a_sweeper_reads():
+    from mvsself.tasks.runner import objective
+
+    cfg = _compose(["optimized_metric=iter2/pcd/overall"])
+    assert objective(cfg, {"iter2/pcd/overall": 1.25, "init/pcd/overall": 2.0}) == 1.25
+    for failed in ({}, {"iter2/pcd/overall": math.nan}):  # a failed trial, not a crash of the sweep
+        assert objective(cfg, failed) is None
+    assert objective(_compose(), {"iter2/pcd/overall": 1.25}) is None
+
+
 def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path):
     root, generator = tiny_synthetic
     cfg = _compose(
@@ -156,7 +175,7 @@ TINY_PIPELINE = [
 ]
 
 
-def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic, tmp_path):
+def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic, tmp_path, monkeypatch):
     root, generator = tiny_synthetic
     cfg = _compose([f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE])
     metrics = run_task(cfg, run_dir=tmp_path)
@@ -174,11 +193,22 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     assert "| iter2 |" in report and "Pseudo labels per round" in report
     assert (tmp_path / "report_stages.png").is_file()
     assert (tmp_path / "eval" / "iter2" / "maps" / "scan2" / "00000000_depth.png").is_file()
-    # a rerun into the same folder trains nothing again and evaluates the same models
+    # a rerun into the same folder trains nothing again and reuses every stage's evaluation
+    import mvsself.tasks.pipeline as pipeline
+
+    evaluated = []
+    real_evaluate = pipeline.evaluate_model
+    monkeypatch.setattr(pipeline, "evaluate_model", lambda *a, **k: evaluated.append(a[4]) or real_evaluate(*a, **k))
     again = run_task(cfg, run_dir=tmp_path)
-    assert again["iter2/depth/abs_err"] == pytest.approx(metrics["iter2/depth/abs_err"], rel=1e-4)
+    assert evaluated == []
+    assert again["iter2/depth/abs_err"] == metrics["iter2/depth/abs_err"]
     assert "init/before/depth/abs_err" not in again
     assert again["time/self_train_s"] < metrics["time/self_train_s"]
+    # other evaluation settings: every stage is evaluated again
+    with open_dict(cfg):
+        cfg.eval.max_dist = 10.0
+    run_task(cfg, run_dir=tmp_path)
+    assert evaluated == ["init", "iter1", "iter2"]
 
 
 @pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
@@ -226,6 +256,48 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
     assert "pseudo.r_max" in table and "pseudo.n_min" in table and "r_max must be positive" in table
     assert (sweep_dir / "summary.csv").read_text().count("\n") == 7
     assert (sweep_dir / "summary_heatmap.png").is_file()
+
+
+@pytest.mark.slow  # a minute: `make test-slow`
+def test_an_optuna_sweep_searches_r_max_and_n_min_by_the_optimized_metric(tiny_synthetic, tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the sweep extra: pip install -e '.[sweep]'")
+    import torch
+
+    from mvsself.models import CVPMVSNet
+
+    root, generator = tiny_synthetic
+    ckpt = tmp_path / "net.ckpt"
+    torch.manual_seed(0)
+    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
+    sweep_dir = tmp_path / "sweep"
+    args = [
+        "-m",
+        "sweep=optuna",
+        "task=pseudo",
+        "optimized_metric=pseudo/iter1/kept_fraction",
+        "hydra.sweeper.direction=maximize",
+        "hydra.sweeper.n_trials=2",
+        "pseudo.r_max=interval(5.0, 50.0)",
+        f"ckpt={ckpt}",
+        f"data.root={root}",
+        *generator_overrides(generator),
+        "model.n_planes=16",
+        "pseudo.callback.labeler.surface.depth=6",
+        "pseudo.callback.progress=false",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    subprocess.run([sys.executable, str(ROOT / "run.py"), *args], check=True, capture_output=True, text=True)
+    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    assert len(jobs) == 2
+    kept = {}
+    for job in jobs:
+        cfg = OmegaConf.load(job / "config.yaml")
+        assert 5.0 <= cfg.pseudo.r_max <= 50.0 and 1 <= cfg.pseudo.n_min <= 3
+        kept[job.name] = json.loads((job / "metrics.json").read_text())["pseudo/iter1/kept_fraction"]
+    best = OmegaConf.load(sweep_dir / "optimization_results.yaml")
+    assert best.best_value == pytest.approx(max(kept.values()))
+    summary = run_task(_compose(["task=summary", f"summary.dir={sweep_dir}"]), run_dir=tmp_path / "summary")
+    assert summary["summary/jobs"] == 2 and summary["summary/failed"] == 0
 
 
 def test_train_sup_is_the_supervised_bound_on_ground_truth(tiny_synthetic, tmp_path):

@@ -10,6 +10,10 @@ n_planes: 48
 n_residual: 8
 # delta: hypotheses this many source-image pixels apart along the epipolar lines.
 pixel_interval: 1.0
+# Residual offsets k + 1/2, symmetric about the upsampled depth (the reference's k = -n/2 .. n/2 - 1 average
+# -1/2). Not the default: seed 1's synthetic init trained with them had a held-out median bias of +0.52 mm
+# instead of -0.92, but 9.12 mm mean error instead of 8.05.
+centred_residuals: false
 # Depth upsampling between levels (the reference: bicubic).
 upsample_mode: bicubic
 # The 2D CNN's nine layers and the 3D U-Net's three widths.

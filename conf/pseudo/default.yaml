@@ -68,10 +68,11 @@ callback:
       samples_per_node: 1.5
       linear_fit: false
       min_points: 100
-      # remove the surface farther than this from every fused point (scene units): the sheets Poisson
-      # stretches over holes. Seed-2 round-1 labels: mean error 7.50 -> 3.82 mm, coverage 86 -> 76 %
-      # (null: off). Scenes without metric units (relative r_max) need their own value or null.
-      max_distance: ${pseudo.r_max}
+      # remove the surface farther than this from every fused point (scene units; null: off, as the paper):
+      # the sheets Poisson stretches over holes. On seed-2 round-1 labels it halved their mean error (7.50 ->
+      # 3.82 mm) but cut coverage 86 -> 76 %, and the next model's held-out error was worse in both seeds tried
+      # (7.48 -> 8.72, 5.76 -> 6.52 mm). Scenes without metric units need a value of their own.
+      max_distance: null
       # Open3D's multi-threaded Poisson builds a slightly different mesh every run; one thread makes
       # the labels (and so the whole pipeline) reproducible. -1: every core, faster, not reproducible.
       n_threads: 1

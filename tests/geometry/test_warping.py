@@ -205,6 +205,10 @@ def test_residual_hypotheses_offsets():
     torch.testing.assert_close(h[0, :, 0, 0], torch.tensor([9.0, 9.5, 10.0, 10.5]))
     with pytest.raises(ValueError):
         residual_offsets(3, like=h)
+    centred = residual_offsets(8, like=torch.zeros(()), centred=True)
+    assert centred.tolist() == [-3.5, -2.5, -1.5, -0.5, 0.5, 1.5, 2.5, 3.5] and centred.sum() == 0
+    flat = residual_hypotheses(torch.full((1, 2, 3), 10.0), torch.full((1, 2, 3), 0.5), 4, centred=True)
+    assert flat.mean(1).eq(10.0).all()  # a flat distribution expects the upsampled depth itself
 
 
 def _step_in_pixels(depth, interval, K, T):

@@ -28,12 +28,27 @@ def test_l1_per_level_is_a_mean_over_labelled_pixels_and_levels_sum():
     assert (depths[0].grad > 0).all() and (depths[1].grad < 0).all()
 
 
-def test_label_is_resampled_by_nearest_neighbour_at_level_pixel_centres():
-    label = torch.arange(16.0).reshape(1, 4, 4) + 1
+def test_a_coarser_level_gets_the_label_at_its_pixel_centres():
+    v, u = torch.meshgrid(torch.arange(8.0), torch.arange(8.0), indexing="ij")
+    label = (500 + 2 * u - 3 * v)[None]  # a slanted plane: depth linear in the pixel coordinates
+    half = label_at(label, (4, 4))
+    centre = 2 * torch.arange(4.0) + 0.5  # level pixel centres in fine pixels
+    expected = 500 + 2 * centre[None, :] - 3 * centre[:, None]
+    torch.testing.assert_close(half[0], expected)
+    quarter = label_at(label, (2, 2))
+    centre = 4 * torch.arange(2.0) + 1.5
+    torch.testing.assert_close(quarter[0], 500 + 2 * centre[None, :] - 3 * centre[:, None])
+    assert label_at(label, (8, 8)) is label
+
+
+def test_a_block_across_an_edge_or_a_hole_gets_no_coarse_label():
+    label = torch.full((1, 4, 4), 500.0)
+    label[0, :, 3] = 700.0  # a depth edge inside the right-hand blocks
+    label[0, 3, 0] = 0.0  # an unlabelled pixel in the bottom-left block
     half = label_at(label, (2, 2))
-    # pixel centre (0.5 + 2 i) of the finer grid rounds to index 2 i + 1
-    assert half.tolist() == [[[6.0, 8.0], [14.0, 16.0]]]
-    assert label_at(label, (4, 4)) is label
+    assert half.tolist() == [[[500.0, 0.0], [0.0, 0.0]]]
+    odd = label_at(torch.arange(1.0, 10.0).reshape(1, 3, 3), (2, 2))  # not an integer factor: nearest
+    assert odd.shape == (1, 2, 2) and (odd > 0).all()
 
 
 def test_smooth_l1_is_quadratic_below_beta_and_l1_above():

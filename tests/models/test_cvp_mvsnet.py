@@ -299,6 +299,19 @@ def test_reference_compat_uses_sample_zero_depth_range(batch_factory):
     torch.testing.assert_close(compat.hypotheses[0][1, :, 0, 0], torch.linspace(2.0, 6.0, 8))
 
 
+def test_centred_residual_hypotheses_are_symmetric_about_the_upsampled_depth(batch_factory):
+    batch = batch_factory(B=1, H=32, W=32)
+    for centred, shift in ((True, 0.0), (False, -0.5)):
+        torch.manual_seed(0)
+        net = CVPMVSNet(n_planes=8, centred_residuals=centred)
+        out = run(net, batch, n_levels=2)
+        finer = out.hypotheses[0]  # (B, n, H, W) around the upsampled coarse depth
+        step = finer[:, 1] - finer[:, 0]
+        upsampled = net._upsample(out.depths[1])
+        torch.testing.assert_close(finer.mean(1), upsampled + shift * step)
+    assert not CVPMVSNet(n_planes=8, centred_residuals=True, reference_compat=True).centred_residuals
+
+
 def test_reference_compat_residual_interval_is_one_number_per_sample(batch_factory):
     batch = batch_factory(B=2, H=32, W=48)
     ours = run(CVPMVSNet(n_planes=8), batch, n_levels=2)

@@ -263,12 +263,15 @@ TINY_SELF_TRAIN = [
 
 def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
     """``trainer=ddp`` on CPU (gloo) under torchrun's environment, through ``run_task`` as ``run.py`` calls it:
-    both ranks make both rounds together, and rank 0 alone holds the run folder and writes its metrics."""
+    both ranks make both rounds together, and rank 0 alone holds the run folder and writes its metrics.
+    A non-finite loss on one rank is skipped (``on_nonfinite_loss=skip``) without stalling the other."""
     from support import generator_overrides
 
     root, generator = tiny_synthetic
     overrides = [*TINY_SELF_TRAIN, f"data.root={root}", *generator_overrides(generator), f"paths.output_dir={tmp_path}"]
-    reports = _launch({"mode": "fit", "overrides": overrides, "run_dir": str(tmp_path)}, tmp_path)
+    overrides.append("on_nonfinite_loss=skip")
+    job = {"mode": "fit", "overrides": overrides, "run_dir": str(tmp_path), "nan_once_on_rank": 1}
+    reports = _launch(job, tmp_path)
     seen = [(r["global_rank"], r["world_size"], r["strategy"]) for r in reports]
     assert seen == [(0, 2, "DDPStrategy"), (1, 2, "DDPStrategy")]
     assert reports[0]["backend"] == "gloo"
@@ -278,6 +281,8 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
         assert report["pseudo_dir"] == str(tmp_path / "pseudo" / "round2" / "labels")
         assert report["pseudo"] == reports[0]["pseudo"]  # every rank the same labels and round metrics
         assert report["steps"] == 4  # 2 batches of its own share per epoch, 2 epochs
+        assert report["weights_finite"]
+    assert [r["skipped"] for r in reports] == [0, 1]
     assert reports[0]["pseudo"]["pseudo/iter1/coverage"] > 0 and reports[0]["pseudo"]["pseudo/iter2/coverage"] > 0
     for name in ("iter1.ckpt", "iter2.ckpt", "self-last.ckpt"):
         assert (tmp_path / "checkpoints" / name).is_file(), name
@@ -369,6 +374,20 @@ def _fit(job: dict) -> dict:
         return built["trainer"]
 
     task.build_trainer = keep
+    skipped = []
+    if job.get("nan_once_on_rank") == int(os.environ["RANK"]):  # one non-finite loss on this rank's first batch
+        from mvsself.systems.base import MVSModule
+
+        checked_total = MVSModule.checked_total
+
+        def poisoned(self, terms, batch):
+            if not skipped:
+                terms = {**terms, "total": terms["total"] * float("nan")}
+            total = checked_total(self, terms, batch)
+            skipped.append(not bool(torch.isfinite(terms["total"])))
+            return total
+
+        MVSModule.checked_total = poisoned
     metrics = run_task(cfg, Path(job["run_dir"]))
     trainer = built["trainer"]
     return {
@@ -380,6 +399,8 @@ def _fit(job: dict) -> dict:
         "pseudo_dir": trainer.datamodule.pseudo_dir,
         "pseudo": _without_times({k: v for k, v in metrics.items() if k.startswith("pseudo/")}),
         "steps": trainer.global_step,
+        "skipped": sum(skipped),
+        "weights_finite": all(bool(torch.isfinite(p).all()) for p in trainer.lightning_module.parameters()),
     }
 
 

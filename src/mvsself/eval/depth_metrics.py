@@ -1,7 +1,8 @@
 """Depth-map metrics against a label, as a torchmetrics ``Metric`` (sums, so correct under DDP).
 
 Over the labelled pixels (``mask``; label 0 = none): ``abs_err`` mean absolute error (scene
-units), ``rel_err`` mean absolute relative error, ``within_<t>`` fraction with error <= t.
+units), ``rel_err`` mean absolute relative error, ``bias`` mean signed error (depth - label; negative:
+nearer the camera than the label), ``within_<t>`` fraction with error <= t.
 """
 
 from __future__ import annotations
@@ -29,14 +30,17 @@ class DepthMetrics(Metric):
         self.thresholds = tuple(float(t) for t in thresholds)
         self.add_state("abs_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("rel_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("signed_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("within", default=torch.zeros(len(self.thresholds), dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("count", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
 
     def update(self, depth: Tensor, label: Tensor, mask: Tensor | None = None) -> None:
         """``depth``, ``label`` ``(B, H, W)``; ``mask`` defaults to ``label > 0``."""
         mask = label > 0 if mask is None else mask & (label > 0)
-        error = (depth[mask] - label[mask]).abs().double()
+        signed = (depth[mask] - label[mask]).double()
+        error = signed.abs()
         self.abs_sum += error.sum()
+        self.signed_sum += signed.sum()
         self.rel_sum += (error / label[mask].double()).sum()
         if self.thresholds:
             self.within += torch.stack([(error <= t).sum() for t in self.thresholds]).double()
@@ -49,7 +53,7 @@ class DepthMetrics(Metric):
 def depth_errors(sums: Mapping[str, Tensor], thresholds: Sequence[float]) -> dict[str, Tensor]:
     """The means from a :class:`DepthMetrics` state (its sums; no pixels: 0)."""
     n = sums["count"].clamp_min(1)
-    result = {"abs_err": sums["abs_sum"] / n, "rel_err": sums["rel_sum"] / n}
+    result = {"abs_err": sums["abs_sum"] / n, "rel_err": sums["rel_sum"] / n, "bias": sums["signed_sum"] / n}
     result.update({threshold_name(t): sums["within"][i] / n for i, t in enumerate(thresholds)})
     return result
 

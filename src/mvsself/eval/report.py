@@ -129,13 +129,14 @@ def write_pipeline_report(
     within = [threshold_name(t) for t in thresholds]
     fscores = sorted({k.split("/", 2)[2] for k in metrics if k.count("/") == 2 and "/pcd/fscore_" in k})
     lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}"]
-    header = ["stage", "depth abs err", *(f"within {t:g}" for t in thresholds), "test depth abs err"]
+    header = ["stage", "depth abs err", "depth bias", *(f"within {t:g}" for t in thresholds), "test depth abs err"]
     header += ["acc", "comp", "overall", *(f"f-score@{f.split('_', 1)[1]}" for f in fscores or ["fscore_"])]
     header += ["T&T precision", "T&T recall", "T&T f-score"]
     rows = []
     for stage in stages:
         m = {k[len(stage) + 1 :]: v for k, v in metrics.items() if k.startswith(f"{stage}/")}
-        row = [stage, _fmt(m.get("depth/abs_err")), *(_fmt(m.get(f"depth/{w}"), True) for w in within)]
+        row = [stage, _fmt(m.get("depth/abs_err")), _fmt(m.get("depth/bias"))]
+        row += [_fmt(m.get(f"depth/{w}"), True) for w in within]
         row += [_fmt(m.get("test/depth/abs_err"))]
         row += [_fmt(m.get(f"pcd/{k}")) for k in ("acc", "comp", "overall")]
         row += [_fmt(m.get(f"pcd/{f}" if fscores else "pcd/fscore"), True) for f in fscores or ["fscore"]]
@@ -143,7 +144,8 @@ def write_pipeline_report(
         rows.append(row)
     if any(cell != "–" for row in rows for cell in row[1:]):  # some stage has a score against ground truth
         lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
-        lines += ["protocol, or Tanks and Temples where the scans have its ground truth).", "", *_table(header, rows)]
+        lines += ["protocol, or Tanks and Temples where the scans have its ground truth). Depth bias: the mean of"]
+        lines += ["depth - truth; below 0, nearer the camera.", "", *_table(header, rows)]
     lines += _gt_free_table(metrics, stages)
     lines += _pseudo_table(metrics, rounds, thresholds)
     if len(stages) > 1:

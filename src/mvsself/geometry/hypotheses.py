@@ -46,21 +46,24 @@ def plane_sweep_depths(depth_min: Tensor, depth_max: Tensor, n_planes: int) -> T
     return depth_min.unsqueeze(-1) + k * step.unsqueeze(-1)
 
 
-def residual_offsets(n: int, *, like: Tensor) -> Tensor:
-    """The integer offsets ``k = -n/2, ..., n/2 - 1`` ``(n,)`` (``n`` even), on ``like``'s device and dtype."""
+def residual_offsets(n: int, *, like: Tensor, centred: bool = False) -> Tensor:
+    """The offsets ``k = -n/2, ..., n/2 - 1`` ``(n,)`` (``n`` even; the reference's), or with ``centred`` those
+    plus 1/2, symmetric about 0, so that a flat distribution over them expects no residual; on ``like``'s
+    device and dtype."""
     if n < 2 or n % 2:
         raise ValueError(f"the number of residual hypotheses must be even and >= 2, got {n}")
-    return torch.arange(-(n // 2), n // 2, device=like.device, dtype=like.dtype)
+    k = torch.arange(-(n // 2), n // 2, device=like.device, dtype=like.dtype)
+    return k + 0.5 if centred else k
 
 
-def residual_hypotheses(depth: Tensor, interval: Tensor, n: int) -> Tensor:
+def residual_hypotheses(depth: Tensor, interval: Tensor, n: int, centred: bool = False) -> Tensor:
     """Per-pixel hypotheses ``(B, n, H, W)``: ``depth + k * interval`` for ``k`` in :func:`residual_offsets`.
 
     Args:
         depth: ``(B, H, W)`` centre depth (e.g. the upsampled coarser estimate); gradients flow.
         interval: spacing, broadcastable to ``(B, H, W)`` (``(B, H, W)`` or ``(B, 1, 1)``).
     """
-    k = residual_offsets(n, like=depth).view(1, n, 1, 1)
+    k = residual_offsets(n, like=depth, centred=centred).view(1, n, 1, 1)
     return depth.unsqueeze(1) + k * interval.unsqueeze(1)
 
 

@@ -451,6 +451,9 @@ class CVPMVSNet(nn.Module):
         n_planes: fronto-parallel planes at the coarsest level (even).
         n_residual: per-pixel hypotheses at every finer level (even).
         pixel_interval: spacing of the residual hypotheses, in source-image pixels.
+        centred_residuals: residual offsets ``k + 1/2`` (symmetric about the upsampled depth) instead of the
+            reference's ``k = -n/2 .. n/2 - 1``, over which a flat distribution expects half a step nearer
+            the camera. Ignored with ``reference_compat``.
         upsample_mode: how the depth is upsampled between levels (``interpolate`` mode).
         feature_channels: output channels of the 2D CNN's layers.
         regularizer_channels: the U-Net's three widths.
@@ -471,6 +474,7 @@ class CVPMVSNet(nn.Module):
         n_planes: int = 48,
         n_residual: int = 8,
         pixel_interval: float = 1.0,
+        centred_residuals: bool = False,
         upsample_mode: str = "bicubic",
         feature_channels: Sequence[int] = REFERENCE_FEATURE_CHANNELS,
         regularizer_channels: Sequence[int] = REFERENCE_REGULARIZER_CHANNELS,
@@ -493,6 +497,7 @@ class CVPMVSNet(nn.Module):
         self.n_planes = int(n_planes)
         self.n_residual = int(n_residual)
         self.pixel_interval = float(pixel_interval)
+        self.centred_residuals = bool(centred_residuals) and not reference_compat
         self.upsample_mode = str(upsample_mode)
         self.reference_compat = bool(reference_compat)
         self.pad_mode = str(pad_mode)
@@ -650,7 +655,7 @@ class CVPMVSNet(nn.Module):
                     else:
                         cap = ((depth_max - depth_min) / self.n_residual).view(B, 1, 1)
                         delta = pixel_depth_interval(d, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap)
-                hypo = residual_hypotheses(depth_up, delta, self.n_residual)  # (B, n, h, w)
+                hypo = residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)  # (B, n, h, w)
                 cost = self._cost_volume(feats, K, src_T_ref, hypo.detach(), planes=False)
             del feats
             logits = self._regularize(cost)

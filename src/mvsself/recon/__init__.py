@@ -1,4 +1,4 @@
-"""Reconstruction primitives on arrays; the only package that imports Open3D."""
+"""Reconstruction primitives on arrays; the only package that uses Open3D (imported on first use)."""
 
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.registration import CropVolume, IcpResult, icp_point_to_point, similarity_transform, voxel_downsample

@@ -11,11 +11,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 import torch
 
 from mvsself.geometry.cameras import camera_centers, invert_rigid, transform_points, unproject
 from mvsself.io.ply import PointCloud
+from mvsself.recon.open3d_lazy import o3d
 
 
 @dataclass

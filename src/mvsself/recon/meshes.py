@@ -6,9 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 
 from mvsself.io import MVSFormatError, atomic_path
+from mvsself.recon.open3d_lazy import o3d
 
 
 @dataclass

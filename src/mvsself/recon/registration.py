@@ -17,7 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
+
+from mvsself.recon.open3d_lazy import o3d
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 _CROP_CHUNK = 1 << 22  # points per Open3D call: bounds the copy Open3D needs

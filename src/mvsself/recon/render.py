@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from mvsself.recon.meshes import Mesh
+from mvsself.recon.open3d_lazy import o3d
 
 MISS = np.iinfo(np.uint32).max  # Open3D's INVALID_ID
 

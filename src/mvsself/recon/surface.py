@@ -13,10 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from mvsself.io.ply import PointCloud
 from mvsself.recon.meshes import Mesh
+from mvsself.recon.open3d_lazy import o3d
 
 
 class EmptyCloudError(ValueError):

@@ -44,7 +44,9 @@ class MVSModule(L.LightningModule):
         )
 
     def checked_total(self, terms: dict[str, Tensor], batch: dict) -> Tensor | None:
-        """The loss to optimise; a non-finite one stops training with the batch named, or skips it (``None``)."""
+        """The loss to optimise; a non-finite one stops training with the batch named, or skips it: ``None`` in
+        one process; under DDP, where every rank must back-propagate in step, a zero loss on every parameter
+        (this rank adds zero gradients to the average, and the optimiser still steps)."""
         total = terms["total"]
         if torch.isfinite(total):
             return total
@@ -54,6 +56,8 @@ class MVSModule(L.LightningModule):
                 f"non-finite loss ({float(total)}) at {where}; on_nonfinite_loss=skip skips such batches"
             )
         self.log("train/skipped_batches", 1.0, reduce_fx="sum", on_step=False, on_epoch=True)
+        if self._trainer is not None and self._trainer.world_size > 1:
+            return sum((p * 0).sum() for p in self.net.parameters() if p.requires_grad)
         return None
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:

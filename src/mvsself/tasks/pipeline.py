@@ -4,20 +4,26 @@ data (generated if missing) -> unsupervised initialisation -> T outer iterations
 and self-training -> evaluation of every stage's model. Metrics are prefixed by the stage
 (``init/...``, ``iter<k>/...``); ``report.md`` tabulates them as the paper's iteration table.
 Rerunning into the same folder (``hydra.run.dir=...``) resumes: a finished initialisation is
-kept, self-training continues from its last checkpoint and pseudo-label rounds from their manifests.
+kept, self-training continues from its last checkpoint and pseudo-label rounds from their manifests,
+and a stage's evaluation is reused when its weights, data and evaluation settings are unchanged.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from pathlib import Path
 
-from omegaconf import DictConfig, open_dict
+import torch
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsself import dist
+from mvsself.data.datamodules import MVSDataModule
 from mvsself.eval.report import write_pipeline_report
+from mvsself.io import atomic_write
 from mvsself.models import load_weights
+from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
 from mvsself.tasks.self_train import self_train
 from mvsself.tasks.stages import prepare_data
@@ -54,7 +60,7 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     for name, path in stages.items():
         net = build_net(cfg)
         load_weights(net, path)
-        result = evaluate_model(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
+        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
         metrics.update({f"{name}/{k}": v for k, v in result.items()})
     metrics["time/eval_s"] = time.perf_counter() - start
 
@@ -63,3 +69,30 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
         log.info("report: %s\n%s", path, path.read_text())
 
     dist.on_rank_zero(report)
+
+
+def evaluate_stage(
+    cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, out_dir: Path, name: str, gt_cache: dict
+) -> dict[str, float]:
+    """``evaluate_model``, or the metrics ``out_dir/metrics.json`` kept from an evaluation of the same weights,
+    data and evaluation settings (a resumed or extended run does not evaluate a finished stage again)."""
+    identity = {
+        "weights": weights_fingerprint(net),
+        "data": OmegaConf.to_container(cfg.data, resolve=True),
+        "eval": OmegaConf.to_container(cfg.eval, resolve=True),
+        "depth_thresholds": list(cfg.depth_thresholds),
+    }
+    done = out_dir / "metrics.json"
+    if done.is_file():
+        saved = json.loads(done.read_text())
+        if saved.get("identity") == identity:
+            log.info("%s: evaluated before with these weights and settings, metrics from %s", name, done)
+            return saved["metrics"]
+    result = evaluate_model(cfg, net, datamodule, out_dir, name, gt_cache)
+
+    def keep() -> None:
+        with atomic_write(done, "w") as f:
+            json.dump({"identity": identity, "metrics": result}, f, indent=2, default=float)
+
+    dist.on_rank_zero(keep)
+    return result

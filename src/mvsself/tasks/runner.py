@@ -13,7 +13,9 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsself import dist
+from mvsself.callbacks.pseudo_label import WEIGHTS
 from mvsself.io import atomic_write, exclusive_lock
+from mvsself.losses.pseudo import KINDS as PSEUDO_LOSSES
 from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
@@ -52,8 +54,7 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     Tasks add their final values to a shared ``metrics`` dict as they go, so a task that
     fails part-way still leaves what it measured (and the composed config) in its folder.
     """
-    if cfg.task not in TASKS:
-        raise ValueError(f"unknown task {cfg.task!r}; expected one of {sorted(TASKS)}")
+    check_config(cfg)
     if run_dir is None:
         run_dir = Path(cfg.paths.output_dir)
     else:  # called from code (tests, notebooks): the folder replaces Hydra's
@@ -75,6 +76,30 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         return metrics
     finally:
         dist.close_process_group(all_ranks_here=finished)
+
+
+def check_config(cfg: DictConfig) -> None:
+    """The choices a task reads late (self-training starts after the initialisation), checked before any work."""
+    if cfg.task not in TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; expected one of {sorted(TASKS)}")
+    pseudo = cfg.get("pseudo") or {}
+    for key, allowed in (("weights", WEIGHTS), ("loss", PSEUDO_LOSSES)):
+        if key in pseudo and pseudo[key] not in allowed:
+            raise ValueError(f"pseudo.{key} must be one of {allowed}, got {pseudo[key]!r}")
+
+
+def objective(cfg: DictConfig, metrics: dict) -> float | None:
+    """The value an optimising sweeper (``sweep=optuna``) minimises or maximises: the metric named by
+    ``optimized_metric`` (null: none). A job without a finite one (it failed, or the name is another task's)
+    returns None, which the Optuna sweeper records as a failed trial and goes on."""
+    name = cfg.get("optimized_metric")
+    if not name:
+        return None
+    value = metrics.get(name)
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        log.warning("optimized_metric %r is %r in this job's metrics; the trial counts as failed", name, value)
+        return None
+    return float(value)
 
 
 def _run_locked(cfg: DictConfig, run_dir: Path) -> dict:

@@ -1,0 +1,90 @@
+"""How precise are a run's pseudo labels, next to the depths they were made from?
+
+For every round of a finished run (``<run>/pseudo/round<k>/``) and every training view with ground
+truth, compares three depth maps at the label size on the pixels all three cover:
+
+- ``model``: the HRR depths the round inferred (``infer/``), resampled to the label size;
+- ``fused``: the filter stage's output (``filter/``), the depths the consistency test kept, averaged;
+- ``label``: the pseudo labels the network trained on (``labels/``, the rendered surface).
+
+and each on its own support. Prints the mean and median absolute error, the signed bias, and the
+share within 0.5, 1 and 2 scene units: the fine precision a cloud's accuracy and f-score@0.5 depend on.
+A negative bias is a depth nearer the camera than the truth.
+
+    python bench/label_precision.py outputs/pipeline/<date>_<time>
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import OmegaConf
+
+from mvsself.data.dataset import pseudo_label_path
+from mvsself.data.transforms import resize_depth
+from mvsself.io import read_pfm
+from mvsself.pseudo.stages import inferred_paths
+
+THRESHOLDS = (0.5, 1.0, 2.0)
+
+
+def summarise(errors: np.ndarray) -> dict[str, float]:
+    if errors.size == 0:
+        return {"pixels": 0}
+    absolute = np.abs(errors)
+    out = {"pixels": int(errors.size), "mean": absolute.mean(), "median": np.median(absolute)}
+    out |= {"bias": errors.mean(), "median bias": np.median(errors)}
+    out |= {f"<={t:g}": float((absolute <= t).mean()) for t in THRESHOLDS}
+    return out
+
+
+def round_maps(round_dir: Path, scene, view: int, size: tuple[int, int]) -> dict[str, np.ndarray]:
+    maps = {"label": read_pfm(pseudo_label_path(round_dir / "labels", scene.name, view))}
+    maps["model"] = resize_depth(read_pfm(inferred_paths(round_dir / "infer", scene.name, view)[0]), size)
+    fused = round_dir / "filter" / scene.name / f"{view:08d}.pfm"
+    if fused.is_file():
+        maps["fused"] = resize_depth(read_pfm(fused), size)
+    return maps
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path, help="a pipeline or task=self_train run folder (with config.yaml)")
+    args = parser.parse_args(argv)
+    cfg = OmegaConf.load(args.run / "config.yaml")
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.setup()
+    rounds = sorted((args.run / "pseudo").glob("round*"), key=lambda p: int(p.name.removeprefix("round")))
+    for round_dir in rounds:
+        shared: dict[str, list] = {}
+        own: dict[str, list] = {}
+        for scene in datamodule.scenes("train"):
+            for v in sorted(scene.pairs):
+                if scene.views[v].depth is None or not pseudo_label_path(round_dir / "labels", scene.name, v).is_file():
+                    continue
+                label = read_pfm(pseudo_label_path(round_dir / "labels", scene.name, v))
+                size = (label.shape[1], label.shape[0])
+                gt = resize_depth(read_pfm(scene.views[v].depth), size)
+                maps = round_maps(round_dir, scene, v, size)
+                every = gt > 0
+                for depth in maps.values():
+                    every &= depth > 0
+                for name, depth in maps.items():
+                    shared.setdefault(name, []).append((depth - gt)[every])
+                    mine = (depth > 0) & (gt > 0)
+                    own.setdefault(name, []).append((depth - gt)[mine])
+        print(f"\n## {args.run.name} {round_dir.name}")
+        print("| map | support | pixels | mean | median | bias | median bias | <=0.5 | <=1 | <=2 |\n|" + "---|" * 10)
+        for support, table in (("shared", shared), ("own", own)):
+            for name, parts in table.items():
+                s = summarise(np.concatenate(parts).astype(np.float64))
+                keys = ("mean", "median", "bias", "median bias", "<=0.5", "<=1", "<=2")
+                cells = [f"{s.get(k, 0):.3f}" for k in keys]
+                print(f"| {name} | {support} | {s['pixels']} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
