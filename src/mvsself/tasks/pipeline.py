@@ -5,7 +5,7 @@ and self-training -> evaluation of every stage's model. Metrics are prefixed by 
 (``init/...``, ``iter<k>/...``); ``report.md`` tabulates them as the paper's iteration table.
 Rerunning into the same folder (``hydra.run.dir=...``) resumes: a finished initialisation is
 kept, self-training continues from its last checkpoint and pseudo-label rounds from their manifests,
-and a stage's evaluation is reused when its weights, data and evaluation settings are unchanged.
+and a stage's evaluation is reused when its weights, model, data and evaluation settings are unchanged.
 """
 
 from __future__ import annotations
@@ -75,9 +75,10 @@ def evaluate_stage(
     cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, out_dir: Path, name: str, gt_cache: dict
 ) -> dict[str, float]:
     """``evaluate_model``, or the metrics ``out_dir/metrics.json`` kept from an evaluation of the same weights,
-    data and evaluation settings (a resumed or extended run does not evaluate a finished stage again)."""
+    model, data and evaluation settings (a resumed or extended run does not evaluate a finished stage again)."""
     identity = {
         "weights": weights_fingerprint(net),
+        "model": OmegaConf.to_container(cfg.model, resolve=True),
         "data": OmegaConf.to_container(cfg.data, resolve=True),
         "eval": OmegaConf.to_container(cfg.eval, resolve=True),
         "depth_thresholds": list(cfg.depth_thresholds),
