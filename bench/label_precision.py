@@ -41,8 +41,10 @@ def summarise(errors: np.ndarray) -> dict[str, float]:
     return out
 
 
-def round_maps(round_dir: Path, scene, view: int, size: tuple[int, int]) -> dict[str, np.ndarray]:
-    maps = {"label": read_pfm(pseudo_label_path(round_dir / "labels", scene.name, view))}
+def round_maps(round_dir: Path, scene, view: int, label: np.ndarray) -> dict[str, np.ndarray]:
+    """The view's label and, at its size, the round's model and fused depths (where the filter wrote them)."""
+    size = (label.shape[1], label.shape[0])
+    maps = {"label": label}
     maps["model"] = resize_depth(read_pfm(inferred_paths(round_dir / "infer", scene.name, view)[0]), size)
     fused = round_dir / "filter" / scene.name / f"{view:08d}.pfm"
     if fused.is_file():
@@ -63,12 +65,12 @@ def main(argv: list[str] | None = None) -> None:
         own: dict[str, list] = {}
         for scene in datamodule.scenes("train"):
             for v in sorted(scene.pairs):
-                if scene.views[v].depth is None or not pseudo_label_path(round_dir / "labels", scene.name, v).is_file():
+                label_path = pseudo_label_path(round_dir / "labels", scene.name, v)
+                if scene.views[v].depth is None or not label_path.is_file():
                     continue
-                label = read_pfm(pseudo_label_path(round_dir / "labels", scene.name, v))
-                size = (label.shape[1], label.shape[0])
-                gt = resize_depth(read_pfm(scene.views[v].depth), size)
-                maps = round_maps(round_dir, scene, v, size)
+                label = read_pfm(label_path)
+                gt = resize_depth(read_pfm(scene.views[v].depth), (label.shape[1], label.shape[0]))
+                maps = round_maps(round_dir, scene, v, label)
                 every = gt > 0
                 for depth in maps.values():
                     every &= depth > 0

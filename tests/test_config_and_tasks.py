@@ -211,8 +211,8 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     assert evaluated == ["init", "iter1", "iter2"]
 
 
-@pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
-def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
+def _sweep_pseudo_rounds(tiny_synthetic, tmp_path, sweep_args: list[str]):
+    """``run.py -m task=pseudo`` with a random small network on the tiny data -> (sweep folder, job folders)."""
     import torch
 
     from mvsself.models import CVPMVSNet
@@ -231,12 +231,17 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
         "model.n_planes=16",
         "pseudo.callback.labeler.surface.depth=6",
         "pseudo.callback.progress=false",
-        "pseudo.r_max=5,50,-1",  # -1: a bad job, which must not end the sweep
-        "pseudo.n_min=0,2",
+        *sweep_args,
         f"hydra.sweep.dir={sweep_dir}",
     ]
     subprocess.run([sys.executable, str(ROOT / "run.py"), *args], check=True, capture_output=True, text=True)
-    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    return sweep_dir, sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+@pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
+def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
+    # -1: a bad job, which must not end the sweep
+    sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, ["pseudo.r_max=5,50,-1", "pseudo.n_min=0,2"])
     assert len(jobs) == 6
     seen = {}
     for job in jobs:
@@ -261,33 +266,14 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
 @pytest.mark.slow  # a minute: `make test-slow`
 def test_an_optuna_sweep_searches_r_max_and_n_min_by_the_optimized_metric(tiny_synthetic, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the sweep extra: pip install -e '.[sweep]'")
-    import torch
-
-    from mvsself.models import CVPMVSNet
-
-    root, generator = tiny_synthetic
-    ckpt = tmp_path / "net.ckpt"
-    torch.manual_seed(0)
-    torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
-    sweep_dir = tmp_path / "sweep"
-    args = [
-        "-m",
+    searching = [
         "sweep=optuna",
-        "task=pseudo",
         "optimized_metric=pseudo/iter1/kept_fraction",
         "hydra.sweeper.direction=maximize",
         "hydra.sweeper.n_trials=2",
         "pseudo.r_max=interval(5.0, 50.0)",
-        f"ckpt={ckpt}",
-        f"data.root={root}",
-        *generator_overrides(generator),
-        "model.n_planes=16",
-        "pseudo.callback.labeler.surface.depth=6",
-        "pseudo.callback.progress=false",
-        f"hydra.sweep.dir={sweep_dir}",
     ]
-    subprocess.run([sys.executable, str(ROOT / "run.py"), *args], check=True, capture_output=True, text=True)
-    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, searching)
     assert len(jobs) == 2
     kept = {}
     for job in jobs:
