@@ -70,6 +70,7 @@ from mvsself.tasks.train import build_net
 from mvsself.types import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "src" / "mvsself" / "conf"
 MiB = 2**20
 LABELER = "pseudo.callback.labeler"
 
@@ -194,7 +195,7 @@ def compose_config(args: argparse.Namespace):
         if getattr(args, option) is not None:
             overrides.append(f"{LABELER}.{key}={getattr(args, option)}")
     os.environ.setdefault("MVSSELF_ROOT", str(ROOT))  # paths.root_dir, as run.py sets it
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=overrides + list(args.overrides))
     with open_dict(cfg):
         cfg.ckpt = str(args.ckpt) if args.ckpt else None

@@ -9,9 +9,11 @@ truth, compares three depth maps at the label size on the pixels all three cover
 
 and each on its own support. Prints the mean and median absolute error, the signed bias, and the
 share within 0.5, 1 and 2 scene units: the fine precision a cloud's accuracy and f-score@0.5 depend on.
-A negative bias is a depth nearer the camera than the truth.
+A negative bias is a depth nearer the camera than the truth. ``--regions`` splits every map's own
+support into pixels near a depth edge of the truth (a depth step over ``--edge-step`` of the depth
+within ``--edge-radius`` pixels) and the rest: is the error where surfaces meet, or everywhere?
 
-    python bench/label_precision.py outputs/pipeline/<date>_<time>
+    python bench/label_precision.py outputs/pipeline/<date>_<time> [--regions]
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 import hydra
 import numpy as np
 from omegaconf import OmegaConf
+from scipy.ndimage import maximum_filter, minimum_filter
 
 from mvsself.data.dataset import pseudo_label_path
 from mvsself.data.transforms import resize_depth
@@ -41,6 +44,16 @@ def summarise(errors: np.ndarray) -> dict[str, float]:
     return out
 
 
+def near_edges(gt: np.ndarray, radius: int, step: float) -> np.ndarray:
+    """Pixels within ``radius`` of a depth step of the truth larger than ``step`` times its depth (or a hole)."""
+    size = 2 * radius + 1
+    valid = gt > 0
+    high = maximum_filter(np.where(valid, gt, 0), size=size)
+    low = minimum_filter(np.where(valid, gt, np.inf), size=size)
+    holes = minimum_filter(valid.astype(np.uint8), size=size) == 0
+    return holes | (high - low > step * np.where(valid, gt, high))
+
+
 def round_maps(round_dir: Path, scene, view: int, label: np.ndarray) -> dict[str, np.ndarray]:
     """The view's label and, at its size, the round's model and fused depths (where the filter wrote them)."""
     size = (label.shape[1], label.shape[0])
@@ -55,6 +68,9 @@ def round_maps(round_dir: Path, scene, view: int, label: np.ndarray) -> dict[str
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="a pipeline or task=self_train run folder (with config.yaml)")
+    parser.add_argument("--regions", action="store_true", help="split each map's support: near depth edges, rest")
+    parser.add_argument("--edge-radius", type=int, default=2, help="pixels (at the label size) around an edge")
+    parser.add_argument("--edge-step", type=float, default=0.02, help="a depth step, as a share of the depth")
     args = parser.parse_args(argv)
     cfg = OmegaConf.load(args.run / "config.yaml")
     datamodule = hydra.utils.instantiate(cfg.data)
@@ -63,6 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     for round_dir in rounds:
         shared: dict[str, list] = {}
         own: dict[str, list] = {}
+        regions: dict[str, dict[str, list]] = {}
         for scene in datamodule.scenes("train"):
             for v in sorted(scene.pairs):
                 label_path = pseudo_label_path(round_dir / "labels", scene.name, v)
@@ -74,13 +91,17 @@ def main(argv: list[str] | None = None) -> None:
                 every = gt > 0
                 for depth in maps.values():
                     every &= depth > 0
+                edges = near_edges(gt, args.edge_radius, args.edge_step) if args.regions else None
                 for name, depth in maps.items():
                     shared.setdefault(name, []).append((depth - gt)[every])
                     mine = (depth > 0) & (gt > 0)
                     own.setdefault(name, []).append((depth - gt)[mine])
+                    if edges is not None:
+                        for region, where in (("near edges", edges), ("away from edges", ~edges)):
+                            regions.setdefault(region, {}).setdefault(name, []).append((depth - gt)[mine & where])
         print(f"\n## {args.run.name} {round_dir.name}")
         print("| map | support | pixels | mean | median | bias | median bias | <=0.5 | <=1 | <=2 |\n|" + "---|" * 10)
-        for support, table in (("shared", shared), ("own", own)):
+        for support, table in (("shared", shared), ("own", own), *regions.items()):
             for name, parts in table.items():
                 s = summarise(np.concatenate(parts).astype(np.float64))
                 keys = ("mean", "median", "bias", "median bias", "<=0.5", "<=1", "<=2")

@@ -5,8 +5,8 @@ and prints the median and mean of depth - truth (negative: nearer the camera), t
 and the share within 2 scene units; with ``--labels`` the same against those pseudo labels, on the pixels
 both cover. ``--train-mode`` keeps batch norm on each sample's own statistics (as in training).
 
-    python bench/model_bias.py RUN RUN/checkpoints/iter1.ckpt --split train --labels RUN/pseudo/round1/labels
-    python bench/model_bias.py RUN RUN/checkpoints/unsup_final.ckpt --split val
+    python bench/model_bias.py RUN RUN/checkpoints/iter1.pt --split train --labels RUN/pseudo/round1/labels
+    python bench/model_bias.py RUN RUN/checkpoints/unsup_final.pt --split val
 """
 
 from __future__ import annotations

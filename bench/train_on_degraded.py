@@ -2,15 +2,15 @@
 
 Writes labels for every training view of a run's data -- the ground truth, degraded by ``--mode`` -- then
 fits the pseudo-supervised module on them from ``--init`` for ``--steps`` steps (the self-training
-round's L1 and learning rate) and saves ``OUT/net.ckpt``. Compare the result with its labels and the
+round's L1 and learning rate) and saves ``OUT/net.pt``. Compare the result with its labels and the
 truth with ``bench/model_bias.py``:
 
 - ``holes``: the ground truth where a round's labels (``--labels``) exist, none elsewhere;
 - ``shift``: the ground truth moved ``--shift`` scene units along the depth axis (negative: nearer);
 - ``blur``: the ground truth box-filtered over ``--blur`` pixels where the whole window has depth.
 
-    python bench/train_on_degraded.py RUN OUT --mode shift --shift -1.4 --init RUN/checkpoints/unsup_final.ckpt
-    python bench/model_bias.py RUN OUT/net.ckpt --split train --labels OUT/labels
+    python bench/train_on_degraded.py RUN OUT --mode shift --shift -1.4 --init RUN/checkpoints/unsup_final.pt
+    python bench/model_bias.py RUN OUT/net.pt --split train --labels OUT/labels
 """
 
 from __future__ import annotations
@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> None:
         enable_progress_bar=False,
     )
     trainer.fit(module, datamodule=datamodule)
-    write_weights(args.out / "net.ckpt", net, "degraded")
-    print(f"{args.mode}: {args.steps} steps -> {args.out / 'net.ckpt'}")
+    write_weights(args.out / "net.pt", net, "degraded")
+    print(f"{args.mode}: {args.steps} steps -> {args.out / 'net.pt'}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from mvsself.io import read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 
 ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "src" / "mvsself" / "conf"  # the configs live inside the package (pkg://mvsself.conf)
 SHARED_DATA = ROOT.parent / "shared" / "data"
 os.environ.setdefault("MVSSELF_ROOT", str(ROOT))
 

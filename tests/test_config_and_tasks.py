@@ -12,9 +12,8 @@ from omegaconf import OmegaConf, open_dict
 
 from mvsself.tasks import TASKS, run_task
 
-from support import ROOT, generator_overrides
+from support import CONF, ROOT, generator_overrides
 
-CONF = ROOT / "conf"
 GROUPS = [
     "data",
     "model",
@@ -160,7 +159,7 @@ def test_train_unsup_runs_and_reports_before_and_after(tiny_synthetic, tmp_path)
         assert 0 < metrics[f"{prefix}depth/abs_err"] < 1000
         assert 0 <= metrics[f"{prefix}depth/within_8"] <= 1
     assert metrics["data/scans_generated"] == 0  # the fixture's data was reused, not regenerated
-    assert (tmp_path / "checkpoints" / "unsup_final.ckpt").is_file()
+    assert (tmp_path / "checkpoints" / "unsup_final.pt").is_file()
     assert (tmp_path / "checkpoints" / "unsup-last.ckpt").is_file()
 
 
@@ -177,7 +176,7 @@ TINY_PIPELINE = [
 
 def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic, tmp_path, monkeypatch):
     root, generator = tiny_synthetic
-    cfg = _compose([f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE])
+    cfg = _compose([f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE, "logger=[csv,tensorboard]"])
     metrics = run_task(cfg, run_dir=tmp_path)
     saved = json.loads((tmp_path / "metrics.json").read_text())
     for stage in ("init", "iter1", "iter2"):
@@ -191,8 +190,11 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"] + saved["time/eval_s"]
     report = (tmp_path / "report.md").read_text()
     assert "| iter2 |" in report and "Pseudo labels per round" in report
-    assert (tmp_path / "report_stages.png").is_file()
+    assert (tmp_path / "report_stages.png").is_file() and "report_overview.png" in report
+    assert (tmp_path / "report_overview.png").is_file()
     assert (tmp_path / "eval" / "iter2" / "maps" / "scan2" / "00000000_depth.png").is_file()
+    _lightning_checkpoints_load_alone(tmp_path / "checkpoints")
+    _tensorboard_has_maps_and_rounds(tmp_path / "tb" / "self")
     # a rerun into the same folder trains nothing again and reuses every stage's evaluation
     import mvsself.tasks.pipeline as pipeline
 
@@ -209,6 +211,33 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
         cfg.eval.max_dist = 10.0
     run_task(cfg, run_dir=tmp_path)
     assert evaluated == ["init", "iter1", "iter2"]
+
+
+def _tensorboard_has_maps_and_rounds(events_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(events_dir), size_guidance={"images": 0, "scalars": 0}).Reload()
+    (image,) = events.Tags()["images"]  # the first validation view, scan 3 of the tiny data
+    assert image == "val/maps/scan3" and events.Images(image)[0].width == 3 * 64  # depth | confidence | error
+    assert [e.step for e in events.Images(image)] == [1, 2]  # a validation each outer iteration
+    assert len(events.Scalars("pseudo/coverage")) == 2 and "val/depth/abs_err" in events.Tags()["scalars"]
+
+
+def _lightning_checkpoints_load_alone(checkpoints):
+    """Each stage's Lightning checkpoint rebuilds its module from the hyperparameters it holds, and holds the
+    weights the stage saved as plain weights."""
+    import torch
+
+    from mvsself.systems import PseudoSupervisedMVSModule, UnsupervisedMVSModule
+
+    for system, name, weights in (
+        (UnsupervisedMVSModule, "unsup-last.ckpt", "unsup_final.pt"),
+        (PseudoSupervisedMVSModule, "self-last.ckpt", "iter2.pt"),
+    ):
+        module = system.load_from_checkpoint(checkpoints / name, map_location="cpu")
+        assert module.hparams["net"]["n_planes"] == 16 and module.hparams["optimizer"]["_partial_"]
+        saved = torch.load(checkpoints / weights, weights_only=True)["state_dict"]
+        assert all(torch.equal(saved[k], v) for k, v in module.net.state_dict().items()), name
 
 
 def _sweep_pseudo_rounds(tiny_synthetic, tmp_path, sweep_args: list[str]):
@@ -294,7 +323,7 @@ def test_train_sup_is_the_supervised_bound_on_ground_truth(tiny_synthetic, tmp_p
         run_task(_compose(["task=train_sup", *base]), run_dir=tmp_path / "none")
     metrics = run_task(_compose(["task=train_sup", "data.depth_source.train=gt", *base]), run_dir=tmp_path / "gt")
     assert metrics["depth/abs_err"] > 0
-    assert (tmp_path / "gt" / "checkpoints" / "sup_final.ckpt").is_file()
+    assert (tmp_path / "gt" / "checkpoints" / "sup_final.pt").is_file()
 
 
 @pytest.mark.parametrize("option", _options("pseudo"))

@@ -9,7 +9,7 @@ from hydra.core.plugins import Plugins
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from support import ROOT
+from support import CONF
 
 
 def _has_submitit() -> bool:
@@ -23,7 +23,7 @@ HAS_SUBMITIT = _has_submitit()
 
 
 def _compose(overrides=(), hydra=False):
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         return compose("config", overrides=list(overrides), return_hydra_config=hydra)
 
 

@@ -28,9 +28,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from support import ROOT, generator_overrides, tiny_generator
+from support import CONF, ROOT, generator_overrides, tiny_generator
 
-CONF = ROOT / "conf"
 EXPERIMENTS = CONF / "experiment"
 PRESETS = sorted(p.stem for p in EXPERIMENTS.glob("*.yaml"))
 # Option files of sub-groups (experiment/ablation/mlf/off.yaml -> ("experiment/ablation/mlf", "off")).
@@ -447,11 +446,11 @@ def test_preset_trains_one_step(name, tiny, tmp_path):
         stage_cfg = cfg.copy()
         if task == "pipeline" and stage == "self_train":  # as the pipeline: from the initialisation
             with open_dict(stage_cfg):
-                stage_cfg.ckpt = str(checkpoints / "unsup_final.ckpt")
+                stage_cfg.ckpt = str(checkpoints / "unsup_final.pt")
         metrics: dict = {}
         run[stage](stage_cfg, metrics)
         last = torch.load(checkpoints / f"{prefix[stage]}-last.ckpt", map_location="cpu", weights_only=False)
         assert last["global_step"] == 1, stage
         if stage == "self_train":
-            assert (checkpoints / "iter1.ckpt").is_file()
+            assert (checkpoints / "iter1.pt").is_file()
             assert 0 < metrics["pseudo/iter1/coverage"] <= 1

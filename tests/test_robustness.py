@@ -14,11 +14,11 @@ from mvsself.systems import PseudoSupervisedMVSModule
 from mvsself.tasks import run_task
 from mvsself.tasks.evaluate import scene_masks
 
-from support import ROOT, copy_as_test_layout
+from support import CONF, copy_as_test_layout
 
 
 def _cfg(*overrides):
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         return compose("config", ["task=summary", *overrides])
 
 

@@ -76,6 +76,9 @@ class EvalGroundTruth:
     obs_mask: Path | None = None  # ObsMask{N}_10.mat
     plane: Path | None = None  # Plane{N}.mat
     tanks: Path | None = None  # folder with {scene}.ply, {scene}.json, {scene}_trans.txt
+    # the reconstruction's own camera trajectory (T&T .log, camera-to-world, one pose per camera of the
+    # ground truth's {scene}_COLMAP_SfM.log): scored by trajectory alignment instead of _trans.txt alone
+    trajectory: Path | None = None
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,7 @@ def test_layout_parses_with_an_independent_mvsnet_reader(tiny_synthetic):
 
 
 def test_ground_truth_depth_reprojects_consistently(tmp_path):
-    # The check at the default training resolution: >= 95 % of co-visible pixels
+    # The generator's promise at the default training resolution: >= 95 % of co-visible pixels
     # agree within 0.5 % of depth. Occluded pixels (something clearly in front in view j)
     # and pixels across depth edges are not co-visible.
     cfg = tiny_generator(

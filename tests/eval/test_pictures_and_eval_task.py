@@ -7,12 +7,12 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from mvsself.eval.pictures import curves_picture, depth_picture, error_picture
+from mvsself.eval.pictures import depth_picture, error_picture
 from mvsself.io import read_image, read_pfm
 from mvsself.models import CVPMVSNet
 from mvsself.tasks import run_task
 
-from support import ROOT, generator_overrides
+from support import CONF, generator_overrides
 
 
 def test_pictures_mark_missing_values_black_and_order_values():
@@ -23,8 +23,6 @@ def test_pictures_mark_missing_values_black_and_order_values():
     error = error_picture(depth, np.array([[600.0, 0.0, 601.0, 710.0]], np.float32), max_error=10)
     assert (error[0, :2] == 0).all()  # no depth or no ground truth
     assert error[0, 3].sum() > error[0, 2].sum()  # a larger error is brighter (inferno)
-    chart = curves_picture({"a": [3.0, 2.0, 1.0], "b": [None, 1.5, 1.0]}, ["init", "iter1", "iter2"], "t")
-    assert chart.shape == (360, 640, 3) and chart.min() < 0.5
 
 
 def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_synthetic, tmp_path):
@@ -32,7 +30,7 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     torch.manual_seed(0)
     ckpt = tmp_path / "net.ckpt"
     torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose(
             "config",
             ["task=eval", f"ckpt={ckpt}", f"data.root={root}", *generator_overrides(generator), "model.n_planes=16"],
@@ -56,7 +54,7 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
 
 
 def test_eval_needs_a_checkpoint(tmp_path):
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", ["task=eval"])
     with pytest.raises(ValueError, match="give ckpt=PATH"):
         run_task(cfg, tmp_path)
@@ -66,7 +64,7 @@ def test_eval_image_size_tests_at_another_size(tiny_synthetic, tmp_path):
     root, generator = tiny_synthetic
     ckpt = tmp_path / "net.ckpt"
     torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         overrides = ["task=eval", f"ckpt={ckpt}", f"data.root={root}", *generator_overrides(generator)]
         cfg = compose("config", [*overrides, "model.n_planes=16", "eval.image_size=[64,48]"])
     run_task(cfg, tmp_path / "run")
@@ -94,7 +92,7 @@ def test_eval_runs_on_the_gpu_when_the_trainer_does_and_scores_as_on_the_cpu(tin
     scores = {}
     for trainer in ("cpu", "gpu"):
         overrides = ["task=eval", f"trainer={trainer}", f"ckpt={ckpt}", f"data.root={root}", "model.n_planes=16"]
-        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        with initialize_config_dir(str(CONF), version_base="1.3"):
             cfg = compose("config", [*overrides, *generator_overrides(generator), "eval.autocast=off"])
         scores[trainer] = run_task(cfg, tmp_path / trainer)
     assert devices == ["cpu", "cuda"]

@@ -13,7 +13,7 @@ from mvsself.data.layouts import DTUTrainingLayout, parse_dtu_training_scan
 from mvsself.io import read_ply
 from mvsself.tasks.evaluate import evaluate_model
 
-from support import ROOT, OracleNet, copy_as_test_layout
+from support import CONF, OracleNet, copy_as_test_layout
 
 
 def _ground_truth(tiny_synthetic, folder, shift=0.0):
@@ -41,7 +41,7 @@ def test_fused_oracle_depths_score_against_tanks_ground_truth(tiny_synthetic, tm
     )
     dm = TanksDataModule(str(layout_root), {"test": ["scan1"]}, eval_root=str(tmp_path / "gt"), **common)
     assert dm.scenes("test")[0].eval_gt.tanks == tmp_path / "gt" / "scan1"
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", ["eval.tanks_threshold=2.0", "eval.cloud_views=[]"])
     root, _ = tiny_synthetic
     oracle = OracleNet(parse_dtu_training_scan(root, 1, lights=[0]))
@@ -52,3 +52,42 @@ def test_fused_oracle_depths_score_against_tanks_ground_truth(tiny_synthetic, tm
     else:  # an alignment 1000 units off, beyond the refinement's reach (80 dTau): nothing matches
         assert metrics["tnt/precision"] == 0 and metrics["tnt/fscore"] == 0
     assert 0 < metrics["gt_free/consistent"] <= 1 and metrics["gt_free/mask_inside"] == 1.0
+
+
+def test_a_scan_with_its_own_trajectory_is_aligned_by_it(tiny_synthetic, tmp_path):
+    """Ground truth whose COLMAP frame is 1000 units off the scan's: ``_trans.txt`` alone matches nothing (the
+    test above); with the scan's ``scan1.log`` and the ground truth's ``scan1_COLMAP_SfM.log`` the trajectory
+    alignment finds the scan's frame and the oracle's cloud scores as in the aligned case."""
+    from mvsself.io import read_cam_file, read_pair_file
+
+    layout_root = copy_as_test_layout(tiny_synthetic, tmp_path / "tanks")
+    gt_dir = tmp_path / "gt" / "scan1"
+    _ground_truth(tiny_synthetic, gt_dir, shift=1000.0)
+    gt_T_colmap = np.loadtxt(gt_dir / "scan1_trans.txt")
+    views = sorted(read_pair_file(layout_root / "scan1" / "pair.txt"))
+    world_T_cam = np.stack(
+        [np.linalg.inv(read_cam_file(layout_root / f"scan1/cams/{v:08d}_cam.txt").cam_T_world) for v in views]
+    )
+    colmap_T_cam = np.linalg.inv(gt_T_colmap) @ world_T_cam  # the same cameras in the toolbox's COLMAP frame
+    for path, poses in (
+        (layout_root / "scan1" / "scan1.log", world_T_cam),
+        (gt_dir / "scan1_COLMAP_SfM.log", colmap_T_cam),
+    ):
+        path.write_text(
+            "".join(
+                f"{i} {i} 0\n" + "\n".join(" ".join(f"{x:.17g}" for x in row) for row in pose) + "\n"
+                for i, pose in enumerate(poses)
+            )
+        )
+    common = dict(
+        n_src_views={"train": 2, "val": 2, "test": 2}, depth_source={s: "none" for s in ("train", "val", "test")}
+    )
+    dm = TanksDataModule(str(layout_root), {"test": ["scan1"]}, eval_root=str(tmp_path / "gt"), **common)
+    assert dm.scenes("test")[0].eval_gt.trajectory == layout_root / "scan1" / "scan1.log"
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", ["eval.tanks_threshold=2.0", "eval.cloud_views=[]"])
+    root, _ = tiny_synthetic
+    metrics = evaluate_model(
+        cfg, OracleNet(parse_dtu_training_scan(root, 1, lights=[0])), dm, tmp_path / "eval", "oracle"
+    )
+    assert metrics["tnt/precision"] > 0.95 and 0.2 < metrics["tnt/recall"] < 1

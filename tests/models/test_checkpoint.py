@@ -103,3 +103,16 @@ def test_load_weights_errors_name_the_file_and_what_it_is_not(tmp_path, trained)
     good = tmp_path / "good.ckpt"
     torch.save({"state_dict": {f"net.{k}": v for k, v in model.state_dict().items()}}, good)
     _same_outputs(load_weights(CVPMVSNet(n_planes=8), good), batch, out)
+
+
+def test_plain_weights_are_pt_and_the_old_ckpt_name_still_loads_with_a_deprecation(tmp_path):
+    from mvsself.models.checkpoint import weights_path
+
+    new = tmp_path / "iter1.pt"
+    assert weights_path(new) == new  # neither exists: the new name, to be written
+    (tmp_path / "iter1.ckpt").write_bytes(b"old")
+    with pytest.warns(DeprecationWarning, match=r"iter1\.ckpt: plain weights are now named \.pt"):
+        assert weights_path(new) == tmp_path / "iter1.ckpt"
+    new.write_bytes(b"new")
+    assert weights_path(new) == new  # both: the new one wins
+    assert weights_path(tmp_path / "self-last.ckpt") == tmp_path / "self-last.ckpt"  # Lightning's: as given

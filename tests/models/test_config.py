@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 
 from mvsself.models import CVPMVSNet
 
-CONFIG = Path(__file__).resolve().parents[2] / "conf" / "model" / "cvp_mvsnet.yaml"
+CONFIG = Path(__file__).resolve().parents[2] / "src" / "mvsself" / "conf" / "model" / "cvp_mvsnet.yaml"
 
 
 def _normalise(value):

@@ -62,7 +62,7 @@ def test_two_rounds_make_labels_checkpoints_and_metrics(tiny_synthetic, tmp_path
     callback = _fit(tmp_path, dm, labeler)
     assert labeler.calls == ["round1", "round2"]
     assert (callback.rounds_made, callback.iterations_done) == (2, 2)
-    assert (tmp_path / "checkpoints" / "iter1.ckpt").is_file() and (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
+    assert (tmp_path / "checkpoints" / "iter1.pt").is_file() and (tmp_path / "checkpoints" / "iter2.pt").is_file()
     assert dm.pseudo_dir.endswith("round2/labels")
     assert {"pseudo/iter1/coverage", "pseudo/iter2/coverage"} <= set(callback.metrics)
     state = callback.state_dict()
@@ -76,12 +76,12 @@ def test_a_run_killed_while_making_round_two_resumes_there(tiny_synthetic, tmp_p
     with pytest.raises(RuntimeError, match="killed in round2"):  # Lightning swallows a real KeyboardInterrupt
         _fit(tmp_path, dm, CountingLabeler(fail_on_call=2))
     resume = tmp_path / "checkpoints" / "self-last.ckpt"
-    assert resume.is_file() and (tmp_path / "checkpoints" / "iter1.ckpt").is_file()
+    assert resume.is_file() and (tmp_path / "checkpoints" / "iter1.pt").is_file()
     labeler = CountingLabeler()
     callback = _fit(tmp_path, tiny_datamodule(tiny_synthetic), labeler, ckpt_path=resume)
     assert labeler.calls == ["round2"]  # round 1 and its training are not redone
     assert (callback.rounds_made, callback.iterations_done) == (2, 2)
-    assert (tmp_path / "checkpoints" / "iter2.ckpt").is_file()
+    assert (tmp_path / "checkpoints" / "iter2.pt").is_file()
 
 
 class SlowLabeler(CountingLabeler):

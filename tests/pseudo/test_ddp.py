@@ -8,6 +8,7 @@ writes what it saw to a JSON file that the tests read.
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import subprocess
@@ -24,7 +25,7 @@ from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 
-from support import ROOT, tiny_datamodule, tiny_generator
+from support import CONF, ROOT, tiny_datamodule, tiny_generator
 
 HERE = Path(__file__).resolve().parent
 WORKER_TIMEOUT_S = 240
@@ -283,8 +284,10 @@ def test_self_training_on_two_ddp_processes(tiny_synthetic, tmp_path):
         assert report["steps"] == 4  # 2 batches of its own share per epoch, 2 epochs
         assert report["weights_finite"]
     assert [r["skipped"] for r in reports] == [0, 1]
+    # the epoch's loss is the mean over both ranks' batches, the same on each (their shares differ)
+    assert math.isfinite(reports[0]["epoch_loss"]) and reports[0]["epoch_loss"] == reports[1]["epoch_loss"]
     assert reports[0]["pseudo"]["pseudo/iter1/coverage"] > 0 and reports[0]["pseudo"]["pseudo/iter2/coverage"] > 0
-    for name in ("iter1.ckpt", "iter2.ckpt", "self-last.ckpt"):
+    for name in ("iter1.pt", "iter2.pt", "self-last.ckpt"):
         assert (tmp_path / "checkpoints" / name).is_file(), name
     written = json.loads((tmp_path / "metrics.json").read_text())
     assert written["pseudo/iter2/coverage"] == reports[0]["pseudo"]["pseudo/iter2/coverage"]
@@ -351,7 +354,7 @@ def _instantiate_model(overrides: list[str]) -> nn.Module:
     import hydra
     from hydra import compose, initialize_config_dir
 
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         return hydra.utils.instantiate(compose("config", overrides=overrides).model)
 
 
@@ -364,7 +367,7 @@ def _fit(job: dict) -> dict:
     from mvsself.tasks import run_task
     from mvsself.tasks import self_train as task
 
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=job["overrides"])
     built = {}
     build_trainer = task.build_trainer
@@ -400,6 +403,7 @@ def _fit(job: dict) -> dict:
         "pseudo": _without_times({k: v for k, v in metrics.items() if k.startswith("pseudo/")}),
         "steps": trainer.global_step,
         "skipped": sum(skipped),
+        "epoch_loss": float(trainer.callback_metrics["train/total_epoch"]),
         "weights_finite": all(bool(torch.isfinite(p).all()) for p in trainer.lightning_module.parameters()),
     }
 
@@ -409,7 +413,7 @@ def _eval(job: dict) -> dict:
 
     from mvsself.tasks import evaluate, run_task, stages
 
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=job["overrides"])
     shares: dict = {}
     predict, held_out = evaluate.predict_depths, stages.evaluate_depth

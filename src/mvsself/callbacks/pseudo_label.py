@@ -2,7 +2,7 @@
 
 An outer iteration is ``epochs_per_round`` epochs. Before the first one the callback makes
 round 1's labels with the weights training starts from (the unsupervised model); at the end
-of iteration ``k`` it saves ``checkpoints/iter{k}.ckpt`` and, while ``k < rounds``, makes
+of iteration ``k`` it saves ``checkpoints/iter{k}.pt`` and, while ``k < rounds``, makes
 round ``k + 1``'s labels with the current weights and points the training data at them (the
 trainer reloads its dataloaders every epoch). Every outer iteration trains with a fresh
 optimiser state and learning-rate schedule (as the reference trains each iteration anew), from
@@ -86,19 +86,29 @@ class PseudoLabelCallback(Callback):
     def round_dir(self, k: int) -> Path:
         return self.root / f"round{k}"
 
+    def labels_missing(self) -> bool:
+        """The iteration about to train has no labels yet: a fresh start, or a run killed after it saved
+        the last iteration and before it had made the next round's labels (``on_train_epoch_end``)."""
+        return self.rounds_made == self.iterations_done < self.rounds
+
+    def iteration_ended(self, epoch: int) -> int | None:
+        """``k`` when epoch ``epoch`` (0-based) is the last of outer iteration ``k`` and ``k`` is not counted
+        yet (a run resumed from the checkpoint saved at that epoch's end may end it again), else None."""
+        if (epoch + 1) % self.epochs_per_round:
+            return None
+        k = (epoch + 1) // self.epochs_per_round
+        return k if k > self.iterations_done else None
+
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.weights == "restart" and self._initial_state is None:
             self._initial_state = copy.deepcopy(pl_module.net.state_dict())
-        # a fresh start, or a run killed while it made the next round (see on_train_epoch_end)
-        if self.rounds_made == self.iterations_done < self.rounds:
+        if self.labels_missing():
             self._next_round(trainer, pl_module)
         trainer.datamodule.use_pseudo_labels(self.labels[self.rounds_made])
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if (trainer.current_epoch + 1) % self.epochs_per_round:
-            return
-        k = (trainer.current_epoch + 1) // self.epochs_per_round
-        if k <= self.iterations_done:
+        k = self.iteration_ended(trainer.current_epoch)
+        if k is None:
             return
         self.iterations_done = k
         if self.checkpoint_dir is not None:
@@ -112,7 +122,7 @@ class PseudoLabelCallback(Callback):
             trainer.datamodule.use_pseudo_labels(self.labels[self.rounds_made])
 
     def iteration_checkpoint(self, k: int) -> Path:
-        return self.checkpoint_dir / f"iter{k}.ckpt"
+        return self.checkpoint_dir / f"iter{k}.pt"
 
     def _next_round(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._make_round(self.rounds_made + 1, trainer, pl_module)
@@ -139,6 +149,8 @@ class PseudoLabelCallback(Callback):
         self.labels[k] = str(result.labels_dir)
         self.rounds_made = k
         self.metrics.update({f"pseudo/iter{k}/{name}": value for name, value in result.metrics.items()})
+        for logger in trainer.loggers:  # a curve over the run: one point a round, at the step it was made
+            logger.log_metrics({f"pseudo/{name}": value for name, value in result.metrics.items()}, trainer.global_step)
         if trainer.is_global_zero:
             shown = {n: round(v, 4) for n, v in result.metrics.items() if not n.startswith("time/")}
             log.info("pseudo labels: round %d done %s", k, shown)

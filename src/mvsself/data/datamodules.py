@@ -204,7 +204,10 @@ class TanksDataModule(FolderDataModule):
     """Tanks and Temples as preprocessed by MVSNet; splits name a scene set or list scenes.
 
     ``eval_root``: the official ground truth, ``{eval_root}/{scene}/{scene}.ply|.json|_trans.txt``
-    (the training set's; the other sets are scored by the benchmark's server).
+    (the training set's; the other sets are scored by the benchmark's server). A scene whose cameras are in
+    a frame of their own (not the toolbox's COLMAP reconstruction) carries their trajectory as the benchmark
+    asks, ``{root}/{scene}/{scene}.log``; the evaluation then aligns by trajectory, with the ground truth's
+    ``{scene}_COLMAP_SfM.log``.
     """
 
     def __init__(self, root: str, scenes: dict[str, str | list[str]], eval_root: str | None = None, **kwargs) -> None:
@@ -223,12 +226,16 @@ class TanksDataModule(FolderDataModule):
         scenes = super().scenes(split)
         if fresh and self.eval_root is not None:
             scenes = self._scenes[split] = [
-                replace(s, eval_gt=EvalGroundTruth(tanks=self.eval_root / s.name))
+                replace(s, eval_gt=EvalGroundTruth(tanks=self.eval_root / s.name, trajectory=self._trajectory(s.name)))
                 if (self.eval_root / s.name).is_dir()
                 else s
                 for s in scenes
             ]
         return scenes
+
+    def _trajectory(self, scene: str) -> Path | None:
+        path = Path(self.root) / scene / f"{scene}.log"
+        return path if path.is_file() else None
 
 
 class SyntheticDataModule(DTUDataModule):

@@ -9,7 +9,7 @@ DTU and for the synthetic data); defaults are the official ones (``dst`` 0.2, ``
    (:func:`in_obs_mask`); their distance to the nearest STL point.
 3. Completeness ("stl to data"): STL points strictly above the ground plane (``P . [x, 1] > 0``);
    their distance to the nearest reduced estimate point. Accuracy uses the mask only and
-   completeness the plane only, as ``PointCompareMain`` / ``ComputeStat_web`` do (SPEC §3's
+   completeness the plane only, as ``PointCompareMain`` / ``ComputeStat_web`` do (the common
    summary, "mask and plane for accuracy, distances capped", is looser than the code).
 4. As ``ComputeStat_web``, distances ``>= max_dist`` are *excluded* from both means (not capped):
    ``acc = mean(Ddata(Ddata < MaxDist))``. ``MaxDistCP`` gives every point outside its blocks of
@@ -230,7 +230,7 @@ def _fraction(hits: np.ndarray) -> float:
 
 
 def dtu_scores(distances: DTUDistances, thresholds: Sequence[float] = (0.5,)) -> dict[str, float]:
-    """``ComputeStat_web`` means plus precision / recall / f-score, keyed as SPEC §5 (``pcd/...``).
+    """``ComputeStat_web`` means plus precision / recall / f-score, keyed ``pcd/...``.
 
     The plain ``pcd/precision``, ``pcd/recall``, ``pcd/fscore`` are at ``thresholds[0]``; with more
     than one threshold every threshold also gets ``pcd/precision_<t:g>`` etc. Counts: ``n_input``

@@ -12,11 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from mvsself.data.dataset import MVSDataset
 from mvsself.io.ply import PointCloud
-from mvsself.models.batch import inference_mode, predict_sample
+from mvsself.models.batch import predict_views
 from mvsself.recon.filter import ConsistencyFilter, FusedView
 from mvsself.recon.fuse import view_points
 
@@ -43,18 +42,15 @@ def predict_depths(
     """Every reference view of ``dataset`` (or its samples ``indices``) -> ``{scene: {view: ViewPrediction}}``."""
     out: dict[str, dict[int, ViewPrediction]] = {}
     samples = range(len(dataset)) if indices is None else indices
-    with inference_mode(net, autocast):
-        for i in tqdm(samples, desc=desc, disable=not progress, leave=False):
-            sample = dataset[i]
-            result = predict_sample(net, sample, n_levels)
-            out.setdefault(sample["scene"], {})[int(sample["view_ids"][0])] = ViewPrediction(
-                result.depth[0].float().cpu().numpy(),
-                result.confidence[0].float().cpu().numpy(),
-                sample["intrinsics"][0].double().numpy(),
-                sample["extrinsics"][0].double().numpy(),
-                sample["images"][0].permute(1, 2, 0).numpy(),
-                sample["depth"].numpy() if "depth" in sample else None,
-            )
+    for sample, result in predict_views(net, dataset, samples, n_levels, autocast, progress, desc):
+        out.setdefault(sample["scene"], {})[int(sample["view_ids"][0])] = ViewPrediction(
+            result.depth[0].float().cpu().numpy(),
+            result.confidence[0].float().cpu().numpy(),
+            sample["intrinsics"][0].double().numpy(),
+            sample["extrinsics"][0].double().numpy(),
+            sample["images"][0].permute(1, 2, 0).numpy(),
+            sample["depth"].numpy() if "depth" in sample else None,
+        )
     return out
 
 

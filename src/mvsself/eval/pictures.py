@@ -1,4 +1,5 @@
-"""Pictures a reader looks at instead of numbers: depth, confidence and error maps, metric curves.
+"""Pictures a reader looks at instead of numbers: depth, confidence, error maps and clouds (the charts are
+:mod:`mvsself.eval.figures`).
 
 All colour maps are OpenCV's; "no value" pixels are black. Images are RGB float in [0, 1] for
 :func:`mvsself.io.write_image`.
@@ -38,38 +39,17 @@ def error_picture(depth: np.ndarray, gt: np.ndarray, max_error: float) -> np.nda
     return _colour(np.abs(depth - gt) / max_error, valid, cv2.COLORMAP_INFERNO)
 
 
-def curves_picture(
-    series: dict[str, list[float]], labels: list[str], title: str, size: tuple[int, int] = (640, 360)
-) -> np.ndarray:
-    """A small line chart: one line per series over the x positions ``labels`` (e.g. stages)."""
-    width, height = size
-    left, right, top, bottom = 60, 150, 30, 40
-    canvas = np.full((height, width, 3), 255, np.uint8)
-    finite = [v for values in series.values() for v in values if v is not None and np.isfinite(v)]
-    if not finite or len(labels) < 1:
-        return canvas.astype(np.float32) / 255
-    low, high = min(finite), max(finite)
-    high = high if high > low else low + 1
-    x_of = lambda i: left + (width - left - right) * (i / max(len(labels) - 1, 1))  # noqa: E731
-    y_of = lambda v: top + (height - top - bottom) * (1 - (v - low) / (high - low))  # noqa: E731
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(canvas, title, (left, 20), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.line(canvas, (left, height - bottom), (width - right, height - bottom), (0, 0, 0), 1)
-    cv2.line(canvas, (left, top), (left, height - bottom), (0, 0, 0), 1)
-    for value in (low, high):
-        cv2.putText(canvas, f"{value:.3g}", (5, int(y_of(value)) + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    for i, label in enumerate(labels):
-        cv2.putText(canvas, label, (int(x_of(i)) - 15, height - 15), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
-    for n, (name, values) in enumerate(series.items()):
-        colour = palette[n % len(palette)][::-1]
-        points = [(int(x_of(i)), int(y_of(v))) for i, v in enumerate(values) if v is not None and np.isfinite(v)]
-        for a, b in itertools.pairwise(points):
-            cv2.line(canvas, a, b, colour, 2, cv2.LINE_AA)
-        for p in points:
-            cv2.circle(canvas, p, 3, colour, -1, cv2.LINE_AA)
-        cv2.putText(canvas, name, (width - right + 10, top + 15 * n + 5), font, 0.4, colour, 1, cv2.LINE_AA)
-    return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+def maps_picture(depth: np.ndarray, confidence: np.ndarray, gt: np.ndarray | None, max_error: float) -> np.ndarray:
+    """One view's depth, confidence and (with ``gt``) error maps side by side; the depth's colours span the
+    1st to 99th percentile of the ground truth's (else the map's own) depths."""
+    reference = gt if gt is not None and (gt > 0).any() else depth
+    valid = reference[reference > 0]
+    depth_range = tuple(np.percentile(valid, (1, 99))) if len(valid) else (0.0, 1.0)
+    pictures, labels = [depth_picture(depth, depth_range), confidence_picture(confidence)], ["depth", "confidence"]
+    if gt is not None:
+        pictures.append(error_picture(depth, gt, max_error))
+        labels.append(f"error (0-{max_error:g})")
+    return side_by_side(pictures, labels)
 
 
 def cloud_picture(

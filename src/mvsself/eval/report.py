@@ -7,8 +7,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mvsself.eval.depth_metrics import threshold_name
-from mvsself.eval.pictures import curves_picture
-from mvsself.io import atomic_write, write_image
+from mvsself.eval.figures import picture_grid, save_figure, stage_figure
+from mvsself.io import atomic_write, read_image
 
 
 def _fmt(value, percent: bool = False) -> str:
@@ -25,8 +25,8 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + ["| " + " | ".join(row) + " |" for row in rows]
 
 
-def _stage_curves(metrics: dict, stages: Sequence[str]):
-    """Errors against ground truth per stage; without ground truth, the GT-free shares in %."""
+def _stage_figure(metrics: dict, stages: Sequence[str]):
+    """Errors against ground truth per stage, a panel each; without ground truth, the GT-free shares in %."""
     names = {"held-out depth abs err": "depth/abs_err", "test depth abs err": "test/depth/abs_err"}
     names |= {"cloud overall": "pcd/overall"}
     title = "errors per stage (scene units; lower is better)"
@@ -36,7 +36,7 @@ def _stage_curves(metrics: dict, stages: Sequence[str]):
     series = {label: [metrics.get(f"{s}/{key}") for s in stages] for label, key in names.items()}
     if title.startswith("without"):
         series = {k: [None if v is None else 100 * v for v in values] for k, values in series.items()}
-    return curves_picture(series, list(stages), title)
+    return stage_figure(series, list(stages), title)
 
 
 GT_FREE = {
@@ -88,6 +88,24 @@ def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> li
         "size: self-training can only help where the labels beat them."
     )
     return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
+
+
+def _overview(eval_dirs: dict[str, Path], path: Path) -> bool:
+    """One figure of the run: per stage, the first pictured test view's depth and error maps and the fused
+    cloud seen from its camera beside the photograph. False when the evaluation pictured no view."""
+    rows = {}
+    for stage, folder in eval_dirs.items():
+        clouds = sorted(folder.glob("*_cloud_*.png"))
+        if not clouds:
+            continue
+        scan, view = clouds[0].stem.rsplit("_cloud_", 1)
+        maps = [(name, folder / "maps" / scan / f"{view}_{name}.png") for name in ("depth", "error")]
+        rows[stage] = [(name, read_image(p)) for name, p in maps if p.is_file()]
+        rows[stage].append(("photo | fused cloud", read_image(clouds[0])))
+    if not rows:
+        return False
+    save_figure(picture_grid(rows), path)
+    return True
 
 
 def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
@@ -150,8 +168,11 @@ def write_pipeline_report(
     lines += _pseudo_table(metrics, rounds, thresholds)
     if len(stages) > 1:
         lines += ["", "![metrics per stage](report_stages.png)"]
-        write_image(run_dir / "report_stages.png", _stage_curves(metrics, stages))
-    lines += _pictures(run_dir, eval_dirs or {s: run_dir / "eval" / s for s in stages})
+        save_figure(_stage_figure(metrics, stages), run_dir / "report_stages.png")
+    eval_dirs = eval_dirs or {s: run_dir / "eval" / s for s in stages}
+    if _overview(eval_dirs, run_dir / "report_overview.png"):
+        lines += ["", "![one test view per stage](report_overview.png)"]
+    lines += _pictures(run_dir, eval_dirs)
     timings = sorted((k, v) for k, v in metrics.items() if "time/" in k and isinstance(v, (int, float)))
     lines += ["", "## Time", ""]
     lines += _table(["stage", "seconds"], [[k.replace("time/", "").removesuffix("_s"), f"{v:.1f}"] for k, v in timings])

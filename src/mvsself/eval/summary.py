@@ -14,11 +14,12 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
+from matplotlib.figure import Figure
 from omegaconf import OmegaConf
 
-from mvsself.io import atomic_write, write_image
+from mvsself.eval.figures import heatmap_figure, save_figure
+from mvsself.io import atomic_write
 
 
 @dataclass
@@ -95,15 +96,15 @@ def write_summary(sweep_dir: str | Path, suffixes: list[str], heatmap_metric: st
     metric = heatmap_metric or next(iter(varying or columns), None)
     if len(params) == 2 and metric is not None:
         written["heatmap"] = sweep_dir / "summary_heatmap.png"
-        write_image(written["heatmap"], heatmap(jobs, params, metric))
+        save_figure(heatmap(jobs, params, metric), written["heatmap"])
         lines += ["", f"![{metric}](summary_heatmap.png)"]
     with atomic_write(written["md"], "w") as f:
         f.write("\n".join(lines) + "\n")
     return written
 
 
-def heatmap(jobs: list[Job], params: list[str], metric: str, cell: int = 90) -> np.ndarray:
-    """Rows: values of ``params[0]``, columns: ``params[1]``; the cell shows ``metric`` (grey = no value)."""
+def heatmap(jobs: list[Job], params: list[str], metric: str) -> Figure:
+    """Rows: values of ``params[0]``, columns: ``params[1]``; each cell shows ``metric`` (grey: no value)."""
 
     def ordered(values):
         try:
@@ -118,25 +119,4 @@ def heatmap(jobs: list[Job], params: list[str], metric: str, cell: int = 90) -> 
         value = job.metrics.get(metric)
         if isinstance(value, (int, float)) and job.status == "ok":
             grid[ys.index(job.overrides[params[0]]), xs.index(job.overrides[params[1]])] = value
-    left, top = 140, 60
-    canvas = np.full((top + cell * len(ys) + 20, left + cell * len(xs) + 20, 3), 255, np.uint8)
-    finite = grid[np.isfinite(grid)]
-    low, high = (finite.min(), finite.max()) if len(finite) else (0.0, 1.0)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(canvas, f"{metric}  ({params[1]} ->)", (10, 20), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for i, y in enumerate(ys):
-        cv2.putText(canvas, f"{params[0].split('.')[-1]}={y}", (5, top + cell * i + cell // 2), font, 0.4, (0, 0, 0), 1)
-        for j, x in enumerate(xs):
-            if i == 0:
-                cv2.putText(canvas, str(x), (left + cell * j + cell // 3, top - 10), font, 0.4, (0, 0, 0), 1)
-            value = grid[i, j]
-            if np.isfinite(value):
-                level = int(255 * (value - low) / (high - low)) if high > low else 128
-                colour = cv2.applyColorMap(np.array([[level]], np.uint8), cv2.COLORMAP_VIRIDIS)[0, 0].tolist()
-                text, ink = f"{value:.3g}", (0, 0, 0) if level > 160 else (255, 255, 255)
-            else:
-                colour, text, ink = [200, 200, 200], "failed", (0, 0, 0)
-            x0, y0 = left + cell * j, top + cell * i
-            cv2.rectangle(canvas, (x0, y0), (x0 + cell - 2, y0 + cell - 2), colour, -1)
-            cv2.putText(canvas, text, (x0 + 8, y0 + cell // 2), font, 0.45, ink, 1, cv2.LINE_AA)
-    return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+    return heatmap_figure(grid, ys, xs, params[0], params[1], metric)

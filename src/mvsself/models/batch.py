@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 import torch
 from torch import Tensor, nn
+from tqdm import tqdm
 
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput, check_conv_autocast
 
@@ -47,3 +48,21 @@ def predict_sample(net: nn.Module, sample: dict, n_levels: int | None = None) ->
     device = next(net.parameters()).device
     batch = {k: v.unsqueeze(0).to(device) if isinstance(v, Tensor) else [v] for k, v in sample.items()}
     return forward_batch(net, batch, n_levels)
+
+
+def predict_views(
+    net: nn.Module,
+    dataset,
+    indices: Iterable[int],
+    n_levels: int | None = None,
+    autocast: str | None = None,
+    progress: bool = True,
+    desc: str = "predict",
+) -> Iterator[tuple[dict, CVPMVSNetOutput]]:
+    """``(sample, output)`` for the samples ``indices`` of ``dataset``, in order, with ``net`` in
+    :func:`inference_mode`: the one inference loop of evaluation and of the pseudo labels."""
+    indices = list(indices)
+    with inference_mode(net, autocast):
+        for i in tqdm(indices, desc=desc, disable=not progress, leave=False):
+            sample = dataset[i]
+            yield sample, predict_sample(net, sample, n_levels)

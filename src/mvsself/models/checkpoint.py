@@ -1,6 +1,7 @@
 """Loading CVP-MVSNet weights: reference checkpoints, DataParallel state dicts, Lightning checkpoints.
 
-Accepted files (``torch.load``-able):
+Plain weight files are ``.pt`` (``checkpoints/unsup_final.pt``, ``iter<k>.pt``); ``.ckpt`` is Lightning's own
+checkpoints (``unsup-last.ckpt``, ``self-last.ckpt``). Accepted files (``torch.load``-able):
 
 * the reference format ``{'epoch', 'model': state_dict, 'optimizer'}``;
 * a bare state dict;
@@ -15,6 +16,8 @@ under the prefix.
 
 from __future__ import annotations
 
+import logging
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -32,8 +35,11 @@ __all__ = [
     "load_weights",
     "read_checkpoint",
     "strip_prefix",
+    "weights_path",
     "write_weights",
 ]
+
+log = logging.getLogger(__name__)
 
 _ANCHOR = "featurePyramid.conv0aa.0.weight"
 
@@ -137,3 +143,18 @@ def write_weights(path: str | Path, net: torch.nn.Module, stage: str) -> None:
     """``{"state_dict", "stage"}`` to ``path`` atomically: a kill leaves the old file or the whole new one."""
     with atomic_write(path) as f:
         torch.save({"state_dict": net.state_dict(), "stage": stage}, f)
+
+
+def weights_path(path: str | Path) -> Path:
+    """``path``, a plain-weights ``.pt``; where only the ``.ckpt`` of that name exists (what versions before
+    0.2 wrote: ``unsup_final.ckpt``, ``iter<k>.ckpt``), that one, with a deprecation message."""
+    path = Path(path)
+    legacy = path.with_suffix(".ckpt")
+    if path.suffix != ".pt" or path.exists() or not legacy.is_file():
+        return path
+    message = (
+        f"{legacy}: plain weights are now named .pt ({path.name}); rename the file, the old name will stop loading"
+    )
+    warnings.warn(message, DeprecationWarning, stacklevel=2)
+    log.warning(message)
+    return legacy

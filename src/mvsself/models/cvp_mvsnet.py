@@ -611,52 +611,28 @@ class CVPMVSNet(nn.Module):
         if L < 1:
             raise ValueError(f"n_levels must be >= 1, got {L}")
         keep = torch.is_grad_enabled() if keep_volumes is None else bool(keep_volumes)
-        compat = self.reference_compat
         dtype, device = images.dtype, images.device
         intrinsics = intrinsics.to(dtype)
         extrinsics = extrinsics.to(dtype)
         depth_min = torch.as_tensor(depth_min, dtype=dtype, device=device).reshape(-1).expand(B)
         depth_max = torch.as_tensor(depth_max, dtype=dtype, device=device).reshape(-1).expand(B)
 
-        # Pad to a multiple of 2**L at the bottom / right: K is unchanged.
-        m = 2**L
-        Hp, Wp = math.ceil(H / m) * m, math.ceil(W / m) * m
-        x = images.reshape(B * V, 3, H, W)
-        if (Hp, Wp) != (H, W):
-            x = F.pad(x, (0, Wp - W, 0, Hp - H), mode=self.pad_mode)
-        pyramid = [x.view(B, V, 3, Hp, Wp)]
-        for _ in range(1, L):
-            x = F.interpolate(x, scale_factor=0.5, mode="bilinear", align_corners=False)
-            pyramid.append(x.view(B, V, 3, *x.shape[-2:]))
-        Ks = [level_intrinsics(intrinsics, level, reference_compat=compat) for level in range(L)]
+        pyramid = self._image_pyramid(images, L)
+        Ks = [level_intrinsics(intrinsics, level, reference_compat=self.reference_compat) for level in range(L)]
         src_T_ref = relative_pose(extrinsics[:, :1], extrinsics[:, 1:])  # (B, N, 4, 4)
 
         depths: list[Tensor] = []
         probs: list[Tensor] = []
         hypos: list[Tensor] = []
         depth = prob = None
-        for level in range(L - 1, -1, -1):
+        for level in range(L - 1, -1, -1):  # coarsest first
             K = Ks[level]
             feats = self._features(pyramid[level])
             h, w = feats[0].shape[-2:]
             if level == L - 1:
-                lo, hi = (depth_min[:1].expand(B), depth_max[:1].expand(B)) if compat else (depth_min, depth_max)
-                planes = plane_sweep_depths(lo, hi, self.n_planes).detach()  # (B, D)
-                hypo = planes[:, :, None, None]
-                cost = self._cost_volume(feats, K, src_T_ref, planes, planes=True)
+                hypo, cost = self._coarse_level(feats, K, src_T_ref, depth_min, depth_max)
             else:
-                depth_up = self._upsample(depth)
-                with torch.no_grad():
-                    d = depth_up.detach()
-                    if compat:
-                        delta = reference_depth_interval(
-                            d, K[:, 0], K[:, 1], src_T_ref[:, 0], self.pixel_interval
-                        ).view(B, 1, 1)
-                    else:
-                        cap = ((depth_max - depth_min) / self.n_residual).view(B, 1, 1)
-                        delta = pixel_depth_interval(d, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap)
-                hypo = residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)  # (B, n, h, w)
-                cost = self._cost_volume(feats, K, src_T_ref, hypo.detach(), planes=False)
+                hypo, cost = self._residual_level(feats, K, src_T_ref, depth, depth_min, depth_max)
             del feats
             logits = self._regularize(cost)
             del cost
@@ -684,6 +660,61 @@ class CVPMVSNet(nn.Module):
             intrinsics=Ks,
             images=[crop(p, lv) for p, lv in zip(pyramid, levels, strict=True)],
         )
+
+    def _image_pyramid(self, images: Tensor, n_levels: int) -> list[Tensor]:
+        """``(B, V, 3, H_l, W_l)`` per level, level 0 first: the images padded at the bottom / right to a
+        multiple of ``2**n_levels`` (K is unchanged), then halved (bilinear) level by level."""
+        B, V, _, H, W = images.shape
+        m = 2**n_levels
+        Hp, Wp = math.ceil(H / m) * m, math.ceil(W / m) * m
+        x = images.reshape(B * V, 3, H, W)
+        if (Hp, Wp) != (H, W):
+            x = F.pad(x, (0, Wp - W, 0, Hp - H), mode=self.pad_mode)
+        pyramid = [x.view(B, V, 3, Hp, Wp)]
+        for _ in range(1, n_levels):
+            x = F.interpolate(x, scale_factor=0.5, mode="bilinear", align_corners=False)
+            pyramid.append(x.view(B, V, 3, *x.shape[-2:]))
+        return pyramid
+
+    def _coarse_level(
+        self, feats: list[Tensor], K: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """The coarsest level's hypotheses ``(B, D, 1, 1)``: ``n_planes`` fronto-parallel planes across each
+        sample's depth range; and their cost volume."""
+        if self.reference_compat:  # the reference sweeps every sample of a batch over the first one's range
+            B = depth_min.shape[0]
+            depth_min, depth_max = depth_min[:1].expand(B), depth_max[:1].expand(B)
+        planes = plane_sweep_depths(depth_min, depth_max, self.n_planes).detach()  # (B, D)
+        return planes[:, :, None, None], self._cost_volume(feats, K, src_T_ref, planes, planes=True)
+
+    def _residual_level(
+        self,
+        feats: list[Tensor],
+        K: Tensor,
+        src_T_ref: Tensor,
+        coarser_depth: Tensor,
+        depth_min: Tensor,
+        depth_max: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """A finer level's hypotheses ``(B, n_residual, h, w)``: offsets around the coarser level's depth,
+        upsampled, spaced by the depth change that moves its projection ``pixel_interval`` pixels in the
+        sources; and their cost volume."""
+        depth_up = self._upsample(coarser_depth)
+        with torch.no_grad():
+            delta = self._residual_interval(depth_up.detach(), K, src_T_ref, depth_min, depth_max)
+        hypo = residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)
+        return hypo, self._cost_volume(feats, K, src_T_ref, hypo.detach(), planes=False)
+
+    def _residual_interval(
+        self, depth: Tensor, K: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
+    ) -> Tensor:
+        """The spacing of the residual hypotheses: per pixel over all sources, capped at the depth range over
+        ``n_residual``; with ``reference_compat`` the reference's one value per sample (its first source)."""
+        B = depth.shape[0]
+        if self.reference_compat:
+            return reference_depth_interval(depth, K[:, 0], K[:, 1], src_T_ref[:, 0], self.pixel_interval).view(B, 1, 1)
+        cap = ((depth_max - depth_min) / self.n_residual).view(B, 1, 1)
+        return pixel_depth_interval(depth, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap)
 
     def extra_repr(self) -> str:
         return (

@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from mvsself import dist
 from mvsself.data.datamodules import MVSDataModule
-from mvsself.data.dataset import pseudo_label_path
+from mvsself.data.dataset import MVSDataset, pseudo_label_path
 from mvsself.data.transforms import resize_camera, resize_depth
 from mvsself.eval.depth_metrics import threshold_name
 from mvsself.io import read_pfm
@@ -116,8 +117,25 @@ class PseudoLabeler:
         previous_labels: Path | None = None,
         progress: bool = True,
     ) -> RoundResult:
-        round_dir = Path(round_dir)
-        progress = progress and dist.rank() == 0
+        """The round's stages in order, each skipped when its manifest says it is complete."""
+        round_ = self._round(net, datamodule, Path(round_dir), previous_labels, progress)
+        stages: list[_Stage] = [_Infer(self, round_), _Filter(self, round_)]
+        if self.surface is not None:
+            stages += [_Fuse(self, round_), _Surface(self, round_)]
+        stages.append(_Render(self, round_))
+        done: dict[str, StageDir] = {}
+        summaries: dict[str, dict] = {}
+        for stage in stages:
+            folder = StageDir(round_.dir, stage.folder, stage.params(), stage.upstream(done))
+            done[stage.folder] = folder
+            summaries[stage.name] = _run_stage(
+                folder, stage.items(), partial(stage.work, done), partial(stage.summarize, done)
+            )
+        return RoundResult(done["labels"].path, self._metrics(summaries))
+
+    def _round(
+        self, net: torch.nn.Module, datamodule: MVSDataModule, round_dir: Path, previous: Path | None, progress: bool
+    ) -> _Round:
         scenes = datamodule.scenes("train")
         light = self._light(datamodule, scenes)
         dataset = datamodule.dataset(
@@ -128,116 +146,27 @@ class PseudoLabeler:
             image_size=self.inference.image_size,
             depth_source="none",
         )
-        cameras = {s.name: self._training_cameras(datamodule, s) for s in scenes}
         height, width = dataset[0]["images"].shape[-2:]
         n_levels = inference_levels(net, datamodule, width, self.inference.n_levels)
-        device = next(net.parameters()).device
-        names = [s.name for s in scenes]
         dist.broadcast_module(net)  # every rank infers with rank 0's network (and fingerprints it alike)
-
-        infer = StageDir(
-            round_dir,
-            "infer",
-            {**asdict(self.inference), "light": light, "n_levels": n_levels},
-            {"weights": weights_fingerprint(net), "scenes": names},
-        )
         if dist.rank() == 0:
             log.info(
                 "pseudo labels: %d views at %dx%d, %d levels -> %s", len(dataset), width, height, n_levels, round_dir
             )
-        autocast = self.inference.autocast
-        summaries = {
-            "infer": _run_stage(
-                infer,
-                list(range(len(dataset))),
-                lambda mine: infer_depths(net, dataset, infer.path, n_levels, autocast, progress, mine),
-                _add_counts,
-            )
-        }
-
-        filtering = StageDir(
-            round_dir, "filter", asdict(self.filter) if self.filter else {"off": True}, {"infer": infer.fingerprint}
+        return _Round(
+            dir=round_dir,
+            net=net,
+            scenes=scenes,
+            dataset=dataset,
+            cameras={s.name: self._training_cameras(datamodule, s) for s in scenes},
+            training_size=datamodule.training_size(),
+            light=light,
+            n_levels=n_levels,
+            previous_labels=previous,
+            progress=progress and dist.rank() == 0,
         )
 
-        def run_filter(mine: list[tuple[int, int]]) -> dict:
-            by_scene: dict[int, list[int] | None] = {}
-            for i, v in mine:
-                by_scene[i] = None if v is None else [*by_scene.get(i, []), v]
-            counts = [
-                filter_depths(scenes[i], infer.path, filtering.path, self.filter, device, views)
-                for i, views in _bar(list(by_scene.items()), "filter", progress)
-            ]
-            return {"kept": sum(c["kept"] for c in counts), "pixels": sum(c["pixels"] for c in counts)}
-
-        def kept_fraction(parts: list[dict]) -> dict:
-            counts = _add_counts(parts)
-            return {"kept_fraction": counts["kept"] / max(counts["pixels"], 1)}
-
-        if self.filter is not None and self.filter.unique:  # a view depends on those before it: whole scenes
-            view_items = [(i, None) for i in range(len(scenes))]
-        else:
-            view_items = [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
-        summaries["filter"] = _run_stage(filtering, view_items, run_filter, kept_fraction)
-
-        mesh_dir, upstream = None, {"filter": filtering.fingerprint}
-        if self.surface is not None:
-            fuse = StageDir(round_dir, "fuse", asdict(self.fusion), upstream)
-            image_set = self.inference.image_set
-
-            def run_fuse(mine: list[Scene]) -> dict:
-                for scene in _bar(mine, "fuse", progress):
-                    out = fuse.path / f"{scene.name}.ply"
-                    if not out.is_file():
-                        fuse_scene(scene, infer.path, filtering.path, out, self.fusion, image_set, light)
-                return {}
-
-            def count_points(parts: list[dict]) -> dict:
-                return {"points": sum(ply_vertex_count(fuse.path / f"{n}.ply") for n in names)}
-
-            summaries["fuse"] = _run_stage(fuse, scenes, run_fuse, count_points)
-            surface = StageDir(round_dir, "surface", asdict(self.surface), {"fuse": fuse.fingerprint})
-
-            def run_surface(mine: list[Scene]) -> dict:
-                skipped = {}
-                for scene in _bar(mine, "surface", progress):
-                    out = surface.path / f"{scene.name}.ply"
-                    if not out.is_file():
-                        result = surface_scene(fuse.path / f"{scene.name}.ply", out, self.surface)
-                        if "skipped" in result:
-                            skipped[scene.name] = result["skipped"]
-                return skipped
-
-            def all_skipped(parts: list[dict]) -> dict:
-                skipped = _merge(parts)
-                return {"skipped": {n: skipped[n] for n in names if n in skipped}}
-
-            summaries["surface"] = _run_stage(surface, scenes, run_surface, all_skipped)
-            mesh_dir, upstream = surface.path, {"surface": surface.fingerprint}
-
-        label_params = {"mlf": self.surface is not None, "training_size": datamodule.training_size()}
-        labels = StageDir(round_dir, "labels", label_params, {**upstream, "previous": str(previous_labels)})
-
-        def run_labels(mine: list[Scene]) -> dict:
-            return {
-                scene.name: label_scene(
-                    scene,
-                    cameras[scene.name],
-                    labels.path,
-                    mesh_dir / f"{scene.name}.ply" if mesh_dir is not None else None,
-                    filtering.path,
-                    previous_labels,
-                )["source"]
-                for scene in _bar(mine, "render", progress)
-            }
-
-        def sources_and_quality(parts: list[dict]) -> dict:
-            sources = _merge(parts)
-            # over every scene once all are rendered, in one order: the same sums however the work was shared
-            quality = self.label_quality(scenes, cameras, labels.path, infer.path)
-            return {"sources": {n: sources[n] for n in names}, **quality}
-
-        summaries["render"] = _run_stage(labels, scenes, run_labels, sources_and_quality)
-
+    def _metrics(self, summaries: dict[str, dict]) -> dict[str, float]:
         metrics = {f"time/{stage}_s": summary["seconds"] for stage, summary in summaries.items()}
         metrics["kept_fraction"] = summaries["filter"]["kept_fraction"]
         if "fuse" in summaries:
@@ -245,7 +174,7 @@ class PseudoLabeler:
         quality = ("coverage", "abs_err", *(threshold_name(t) for t in self.label_thresholds))
         quality += tuple(f"model_{name}" for name in quality[1:])
         metrics.update({k: summaries["render"][k] for k in quality if k in summaries["render"]})
-        return RoundResult(labels.path, metrics)
+        return metrics
 
     def label_quality(
         self, scenes: list[Scene], cameras: dict, labels_dir: Path, infer_dir: Path | None = None
@@ -305,6 +234,199 @@ class PseudoLabeler:
         if datamodule.image_size is not None:
             cameras = {v: resize_camera(c, datamodule.image_size) for v, c in cameras.items()}
         return cameras
+
+
+@dataclass
+class _Round:
+    """What every stage of one round reads."""
+
+    dir: Path
+    net: torch.nn.Module
+    scenes: list[Scene]
+    dataset: MVSDataset  # the training views at the inference size, one light
+    cameras: dict[str, dict[int, Camera]]  # the training cameras (the labels' size) per scene
+    training_size: tuple[int, int] | None
+    light: int
+    n_levels: int
+    previous_labels: Path | None
+    progress: bool
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.scenes]
+
+
+class _Stage:
+    """One stage of a round: its folder and parameters, the fingerprints of what it reads, the items the
+    ranks share, the work on one rank's share and the summary of every rank's results."""
+
+    name: str  # the key of its time in the round's metrics
+    folder: str
+
+    def __init__(self, labeler: PseudoLabeler, round_: _Round) -> None:
+        self.labeler, self.round = labeler, round_
+
+    def params(self) -> dict:
+        raise NotImplementedError
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        raise NotImplementedError
+
+    def items(self) -> list:
+        return self.round.scenes
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        raise NotImplementedError
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        return {}
+
+
+class _Infer(_Stage):
+    """The network's depth, confidence and camera for every training view (HRR or LRI)."""
+
+    name = folder = "infer"
+
+    def params(self) -> dict:
+        return {**asdict(self.labeler.inference), "light": self.round.light, "n_levels": self.round.n_levels}
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        return {"weights": weights_fingerprint(self.round.net), "scenes": self.round.names}
+
+    def items(self) -> list:
+        return list(range(len(self.round.dataset)))
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        r = self.round
+        return infer_depths(
+            r.net, r.dataset, done["infer"].path, r.n_levels, self.labeler.inference.autocast, r.progress, mine
+        )
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        return _add_counts(parts)
+
+
+class _Filter(_Stage):
+    """Multi-view consistency: each depth kept (and averaged) where enough neighbours agree."""
+
+    name = folder = "filter"
+
+    def params(self) -> dict:
+        return asdict(self.labeler.filter) if self.labeler.filter else {"off": True}
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        return {"infer": done["infer"].fingerprint}
+
+    def items(self) -> list:
+        """``(scene index, view)``; ``(scene index, None)`` for a whole scene, when a view depends on those
+        before it (``unique``)."""
+        scenes = self.round.scenes
+        if self.labeler.filter is not None and self.labeler.filter.unique:
+            return [(i, None) for i in range(len(scenes))]
+        return [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        by_scene: dict[int, list[int] | None] = {}
+        for i, v in mine:
+            by_scene[i] = None if v is None else [*by_scene.get(i, []), v]
+        device = next(self.round.net.parameters()).device
+        counts = [
+            filter_depths(
+                self.round.scenes[i], done["infer"].path, done["filter"].path, self.labeler.filter, device, views
+            )
+            for i, views in _bar(list(by_scene.items()), "filter", self.round.progress)
+        ]
+        return {"kept": sum(c["kept"] for c in counts), "pixels": sum(c["pixels"] for c in counts)}
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        counts = _add_counts(parts)
+        return {"kept_fraction": counts["kept"] / max(counts["pixels"], 1)}
+
+
+class _Fuse(_Stage):
+    """One coloured world cloud per scene from its filtered depths (MLF's input)."""
+
+    name = folder = "fuse"
+
+    def params(self) -> dict:
+        return asdict(self.labeler.fusion)
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        return {"filter": done["filter"].fingerprint}
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        r = self.round
+        for scene in _bar(mine, "fuse", r.progress):
+            out = done["fuse"].path / f"{scene.name}.ply"
+            if not out.is_file():
+                image_set = self.labeler.inference.image_set
+                fuse_scene(scene, done["infer"].path, done["filter"].path, out, self.labeler.fusion, image_set, r.light)
+        return {}
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        return {"points": sum(ply_vertex_count(done["fuse"].path / f"{n}.ply") for n in self.round.names)}
+
+
+class _Surface(_Stage):
+    """Screened Poisson per scene; a scene whose cloud is too small is skipped (it keeps its labels)."""
+
+    name = folder = "surface"
+
+    def params(self) -> dict:
+        return asdict(self.labeler.surface)
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        return {"fuse": done["fuse"].fingerprint}
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        skipped = {}
+        for scene in _bar(mine, "surface", self.round.progress):
+            out = done["surface"].path / f"{scene.name}.ply"
+            if not out.is_file():
+                result = surface_scene(done["fuse"].path / f"{scene.name}.ply", out, self.labeler.surface)
+                if "skipped" in result:
+                    skipped[scene.name] = result["skipped"]
+        return skipped
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        skipped = _merge(parts)
+        return {"skipped": {n: skipped[n] for n in self.round.names if n in skipped}}
+
+
+class _Render(_Stage):
+    """The labels at the training size: the surface ray-cast into every view (without MLF, the filtered
+    depths resampled), and their quality against ground truth where it exists."""
+
+    name, folder = "render", "labels"
+
+    def params(self) -> dict:
+        return {"mlf": self.labeler.surface is not None, "training_size": self.round.training_size}
+
+    def upstream(self, done: dict[str, StageDir]) -> dict:
+        last = {"surface": done["surface"].fingerprint} if "surface" in done else {"filter": done["filter"].fingerprint}
+        return {**last, "previous": str(self.round.previous_labels)}
+
+    def work(self, done: dict[str, StageDir], mine: list) -> dict:
+        r = self.round
+        mesh_dir = done["surface"].path if "surface" in done else None
+        return {
+            scene.name: label_scene(
+                scene,
+                r.cameras[scene.name],
+                done["labels"].path,
+                mesh_dir / f"{scene.name}.ply" if mesh_dir is not None else None,
+                done["filter"].path,
+                r.previous_labels,
+            )["source"]
+            for scene in _bar(mine, "render", r.progress)
+        }
+
+    def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
+        sources = _merge(parts)
+        # over every scene once all are rendered, in one order: the same sums however the work was shared
+        r = self.round
+        quality = self.labeler.label_quality(r.scenes, r.cameras, done["labels"].path, done["infer"].path)
+        return {"sources": {n: sources[n] for n in r.names}, **quality}
 
 
 def _run_stage(stage: StageDir, items: list, work: Callable[[list], dict], summarize: Callable[[list], dict]) -> dict:

@@ -21,13 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from mvsself.data.dataset import MVSDataset, pseudo_label_path
 from mvsself.data.transforms import resize_depth, resize_image
 from mvsself.io import atomic_write, read_cam_file, read_image, read_pfm, write_cam_file, write_pfm, write_ply
 from mvsself.io.ply import read_ply
-from mvsself.models.batch import inference_mode, predict_sample
+from mvsself.models.batch import predict_views
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
@@ -55,23 +54,20 @@ def infer_depths(
     """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``."""
     indices = range(len(dataset.keys)) if indices is None else indices
     todo = [i for i in indices if not _inferred(out_dir, dataset, i)]
-    with inference_mode(net, autocast):
-        for i in tqdm(todo, desc=f"infer {len(todo)} views", disable=not progress, leave=False):
-            sample = dataset[i]
-            out = predict_sample(net, sample, n_levels)
-            depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
-            if not torch.isfinite(out.depth).all():
-                raise FloatingPointError(
-                    f"{sample['scene']} view {int(sample['view_ids'][0])}: the network gave non-finite depths; "
-                    "no pseudo label is written from them"
-                )
-            height, width = out.depth.shape[-2:]
-            depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
-            K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()
-            camera = Camera(K, cam_T_world, depth_min, (depth_max - depth_min) / 192, 192, depth_max, (width, height))
-            write_cam_file(cam_path, camera)
-            write_pfm(conf_path, out.confidence[0].float().cpu().numpy())
-            write_pfm(depth_path, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
+    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, f"infer {len(todo)} views"):
+        depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
+        if not torch.isfinite(out.depth).all():
+            raise FloatingPointError(
+                f"{sample['scene']} view {int(sample['view_ids'][0])}: the network gave non-finite depths; "
+                "no pseudo label is written from them"
+            )
+        height, width = out.depth.shape[-2:]
+        depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
+        K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()
+        camera = Camera(K, cam_T_world, depth_min, (depth_max - depth_min) / 192, 192, depth_max, (width, height))
+        write_cam_file(cam_path, camera)
+        write_pfm(conf_path, out.confidence[0].float().cpu().numpy())
+        write_pfm(depth_path, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
     return {"views": len(indices), "inferred": len(todo)}
 
 

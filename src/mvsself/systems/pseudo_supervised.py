@@ -11,16 +11,14 @@ from mvsself.systems.base import MVSModule
 
 
 class PseudoSupervisedMVSModule(MVSModule):
-    def __init__(self, net, loss: PseudoDepthLoss | None = None, **kwargs) -> None:
-        super().__init__(net, **kwargs)
-        self.loss = loss or PseudoDepthLoss()
+    """``loss``: a :class:`~mvsself.losses.pseudo.PseudoDepthLoss` (default: L1)."""
+
+    def default_loss(self) -> PseudoDepthLoss:
+        return PseudoDepthLoss()
 
     def training_step(self, batch: dict, batch_idx: int):
         if "depth" not in batch:
             raise ValueError("pseudo-supervised training needs labels: set data.depth_source.train to pseudo or gt")
         out = self(batch)
         terms = self.loss(out.depths, batch["depth"])
-        total = self.checked_total(terms, batch)
-        if total is not None:
-            self.log_terms("train", terms, batch_size=batch["images"].shape[0])
-        return total
+        return self.training_loss(terms, batch)

@@ -1,4 +1,5 @@
-"""Tasks: what ``python run.py task=<name>`` runs; plain functions ``(cfg, run_dir) -> metrics``."""
+"""Tasks: what ``mvsself task=<name>`` runs; plain functions ``(cfg, run_dir, metrics) -> None`` that add their
+final values to ``metrics`` as they go (:func:`run_task` writes them to ``metrics.json``, even on failure)."""
 
 from mvsself.tasks.runner import TASKS, run_task
 

@@ -24,7 +24,7 @@ from mvsself.eval.gt_free import (
 )
 from mvsself.eval.pictures import cloud_picture, confidence_picture, depth_picture, error_picture, side_by_side
 from mvsself.eval.report import write_pipeline_report
-from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth
+from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth, read_log_trajectory
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
@@ -113,35 +113,50 @@ def evaluate_model(
     """
     gt_cache = {} if gt_cache is None else gt_cache
     metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")  # net ready for the test scans too
-    progress = dist.rank() == 0
     if not datamodule.scenes("test"):
         return metrics
+    parts = dist.gather(lambda: _score_my_scans(cfg, net, datamodule, out_dir, name, gt_cache))
+    results = [result for scans, _ in parts for result in scans]
+    return metrics | aggregate_scans(results, [sums for _, sums in parts], cfg.depth_thresholds)
+
+
+def _score_my_scans(
+    cfg: DictConfig,
+    net: torch.nn.Module,
+    datamodule: MVSDataModule,
+    out_dir: Path,
+    name: str,
+    gt_cache: dict[str, DTUGroundTruth],
+) -> tuple[list[dict], dict]:
+    """This rank's share of the test scans, predicted and scored: each scan's result (see
+    :func:`_evaluate_scan`) and the sums of the test views' depth errors."""
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
     n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
     scenes = dist.shard(datamodule.scenes("test"))
     names = {scene.name for scene in scenes}
     mine = [i for i, key in enumerate(dataset.keys) if dataset.scenes[key.scene].name in names]
+    desc = f"{name}: test views ({n_levels} levels)"
+    predictions = predict_depths(
+        net, dataset, n_levels, cfg.eval.get("autocast"), progress=dist.rank() == 0, desc=desc, indices=mine
+    )
+    depth_metric = DepthMetrics(cfg.depth_thresholds)
+    results = []
+    for scene in scenes:
+        views = predictions.get(scene.name, {})
+        for view in views.values():
+            if view.gt_depth is not None:
+                depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
+        results.append(_evaluate_scan(cfg, scene, views, out_dir, name, gt_cache))
+    return results, depth_metric.metric_state
 
-    def evaluate_scans() -> tuple[list[dict], dict]:
-        desc = f"{name}: test views ({n_levels} levels)"
-        predictions = predict_depths(
-            net, dataset, n_levels, cfg.eval.get("autocast"), progress=progress, desc=desc, indices=mine
-        )
-        depth_metric = DepthMetrics(cfg.depth_thresholds)
-        results = []
-        for scene in scenes:
-            views = predictions.get(scene.name, {})
-            for view in views.values():
-                if view.gt_depth is not None:
-                    depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
-            results.append(_evaluate_scan(cfg, scene, views, out_dir, name, gt_cache))
-        return results, depth_metric.metric_state
 
-    parts = dist.gather(evaluate_scans)
-    results = [result for scans, _ in parts for result in scans]
-    depth_sums = [sums for _, sums in parts]
+def aggregate_scans(results: list[dict], depth_sums: list[dict], thresholds) -> dict[str, float]:
+    """The metrics of a model over all test scans from each scan's result and each rank's depth-error sums:
+    ``test/depth/...`` (pooled over views), ``test/<scan>/gt_free/...`` (per scan), and the scores and
+    ``gt_free/...`` measures as means over the scans that have them (counts ``*/n_*`` are not averaged)."""
+    metrics: dict[str, float] = {}
     if any(sums["count"] > 0 for sums in depth_sums):
-        metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, cfg.depth_thresholds).items()})
+        metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, thresholds).items()})
     for result in results:
         metrics |= {f"test/{result['scene']}/gt_free/{k}": v for k, v in result["gt_free"].items()}
     scores = [result["scores"] for result in results if result["scores"] is not None]
@@ -173,7 +188,12 @@ def _evaluate_scan(
     gt = scene.eval_gt
     if gt.tanks is not None:
         tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
-        result["scores"] = evaluate_tanks_cloud(cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold)
+        world_T_cam = read_log_trajectory(gt.trajectory) if gt.trajectory is not None else None
+        if world_T_cam is not None:
+            log.info("%s %s: aligning by the trajectory %s", name, scene.name, gt.trajectory)
+        result["scores"] = evaluate_tanks_cloud(
+            cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold, world_T_cam=world_T_cam
+        )
         log.info("%s %s: T&T f-score %.4f", name, scene.name, result["scores"]["tnt/fscore"])
     elif gt.points is not None and gt.obs_mask is not None and gt.plane is not None:
         if str(gt.points) not in gt_cache:

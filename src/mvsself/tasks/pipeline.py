@@ -23,6 +23,7 @@ from mvsself.data.datamodules import MVSDataModule
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
 from mvsself.models import load_weights
+from mvsself.models.checkpoint import weights_path
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
 from mvsself.tasks.self_train import self_train
@@ -34,7 +35,7 @@ log = logging.getLogger(__name__)
 
 def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     checkpoints = run_dir / "checkpoints"
-    init_ckpt = checkpoints / "unsup_final.ckpt"
+    init_ckpt = weights_path(checkpoints / "unsup_final.pt")
     start = time.perf_counter()
     if init_ckpt.is_file():
         log.info("unsupervised initialisation: found %s, not retraining", init_ckpt)
@@ -55,7 +56,8 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
 
     start = time.perf_counter()
     datamodule = prepare_data(cfg, {})
-    stages = {"init": init_ckpt} | {f"iter{k}": checkpoints / f"iter{k}.ckpt" for k in range(1, cfg.pseudo.rounds + 1)}
+    iterations = {f"iter{k}": weights_path(checkpoints / f"iter{k}.pt") for k in range(1, cfg.pseudo.rounds + 1)}
+    stages = {"init": init_ckpt} | iterations
     gt_cache: dict = {}
     for name, path in stages.items():
         net = build_net(cfg)

@@ -8,37 +8,22 @@ import logging
 from pathlib import Path
 
 import hydra
-import torch
 from omegaconf import DictConfig
 
 from mvsself.callbacks import PseudoLabelCallback
-from mvsself.losses.pseudo import PseudoDepthLoss
-from mvsself.systems import PseudoSupervisedMVSModule
 from mvsself.tasks.stages import build_trainer, evaluate_held_out, join_launch, prepare_data, save_weights
-from mvsself.tasks.train import build_net
+from mvsself.tasks.train import build_net, build_system
 
 log = logging.getLogger(__name__)
-
-
-def _module(
-    cfg: DictConfig, net: torch.nn.Module, lr: float | None = None, loss: str = "l1"
-) -> PseudoSupervisedMVSModule:
-    overrides = {"lr": lr} if lr is not None else {}
-    return PseudoSupervisedMVSModule(
-        net,
-        loss=PseudoDepthLoss(loss),
-        optimizer=hydra.utils.instantiate(cfg.optim.optimizer, **overrides),
-        scheduler=hydra.utils.instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None,
-        depth_thresholds=cfg.depth_thresholds,
-        on_nonfinite=cfg.on_nonfinite_loss,
-    )
 
 
 def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
     datamodule = prepare_data(cfg, metrics)
-    net = build_net(cfg)
+    lr = cfg.pseudo.get("lr")  # self-training's own learning rate, if set
+    module = build_system(cfg, "pseudo_supervised", **({"optimizer": {"lr": lr}} if lr is not None else {}))
+    net = module.net
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     trainer = build_trainer(
         cfg,
@@ -54,22 +39,22 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
     resume = callback.checkpoint_dir / callback.resume_name if callback.checkpoint_dir else None
     if resume is not None and resume.is_file():
         log.info("self-training: resuming from %s", resume)
-    module = _module(cfg, net, cfg.pseudo.get("lr"), cfg.pseudo.get("loss", "l1"))
     trainer.fit(module, datamodule=datamodule, ckpt_path=resume if resume and resume.is_file() else None)
     metrics.update(callback.metrics)
     if evaluate_after:
-        metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, self-trained"))
+        metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, self-trained", trainer))
 
 
 def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     datamodule = prepare_data(cfg, metrics)
     if datamodule.depth_source["train"] != "gt":
         raise ValueError("task=train_sup trains on ground truth: set data.depth_source.train=gt")
-    net = build_net(cfg)
+    module = build_system(cfg, "pseudo_supervised")
+    net = module.net
     trainer = build_trainer(cfg, stage="sup")
-    trainer.fit(_module(cfg, net), datamodule=datamodule)
-    save_weights(net, run_dir / "checkpoints" / "sup_final.ckpt", "sup")
-    metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, supervised"))
+    trainer.fit(module, datamodule=datamodule)
+    save_weights(net, run_dir / "checkpoints" / "sup_final.pt", "sup")
+    metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, supervised", trainer))
 
 
 def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:

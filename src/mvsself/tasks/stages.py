@@ -76,13 +76,16 @@ def join_launch(cfg: DictConfig) -> torch.device:
     return device
 
 
-def evaluate_held_out(cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str) -> dict:
+def evaluate_held_out(
+    cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str, trainer: L.Trainer | None = None
+) -> dict:
     """``depth/...`` of ``net`` on the held-out views; ``{}`` without such views.
 
-    First, with or without them, ``net`` goes to the evaluation device with rank 0's weights and
-    statistics on every rank (without synchronised batch norms each rank's differ after training).
+    First, with or without them, ``net`` goes to the evaluation device (the device of ``trainer``'s strategy,
+    after a fit; else :func:`evaluation_device`) with rank 0's weights and statistics on every rank (without
+    synchronised batch norms each rank's differ after training).
     """
-    net.to(evaluation_device(cfg))
+    net.to(trainer.strategy.root_device if trainer is not None else evaluation_device(cfg))
     dist.broadcast_module(net)
     loader = held_out_loader(datamodule)
     if loader is None:

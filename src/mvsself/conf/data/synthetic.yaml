@@ -9,7 +9,7 @@ generator:
   val_scans: [4]
   test_scans: [5]
   n_views: 25
-  image_size: [128, 96]    # training resolution (width, height); 160x128 in the paper (see the README)
+  image_size: [128, 96]    # training resolution (width, height); 160x128 in the paper (docs/results.md: time against size)
   hr_factor: 2             # high-resolution images for HRR: 256x192
   supersample: 1
   n_lights: 7

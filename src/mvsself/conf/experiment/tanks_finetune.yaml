@@ -2,7 +2,7 @@
 # Paper Table 7, "Ours (Self-sup. T&T)": start from the DTU self-supervised model and self-train
 # on the Tanks and Temples training scenes (no ground truth), then fuse the intermediate set
 # (mean f-score 56.54 vs 46.71 without fine-tuning; scored by the T&T server).
-#   python run.py experiment=tanks_finetune ckpt=<main run>/checkpoints/iter2.ckpt
+#   python run.py experiment=tanks_finetune ckpt=<main run>/checkpoints/iter2.pt
 defaults:
   - override /data: tanks
   - override /trainer: gpu

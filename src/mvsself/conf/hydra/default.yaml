@@ -6,4 +6,6 @@ sweep:
   # one folder a job, numbered; its overrides are in <job>/.hydra/overrides.yaml
   subdir: ${hydra.job.num}
 job:
+  # the log file is <run>/mvsself.log whichever way the command was started
+  name: mvsself
   chdir: false

@@ -18,8 +18,10 @@
 # process reads for itself.
 # CPU (tests, debugging): trainer=ddp trainer.accelerator=cpu trainer.devices=2 trainer.sync_batchnorm=false
 # (gloo; torch's SyncBatchNorm trains on GPUs only).
-_target_: lightning.Trainer
-accelerator: gpu
+defaults:
+  - gpu  # the GPU trainer (its 40-epoch schedule and logging), on several devices
+  - _self_
+
 devices: auto
 num_nodes: 1
 strategy:
@@ -36,8 +38,3 @@ strategy:
 # The 3D U-Net has batch norms and DDP trains with a few samples per GPU: normalise over all of them.
 sync_batchnorm: true
 use_distributed_sampler: true
-# The reference schedule: 40 epochs (as trainer=gpu; the optimiser config halves the lr at 10, 12, 14, 20).
-max_epochs: 40
-default_root_dir: ${paths.output_dir}
-log_every_n_steps: 50
-deterministic: false

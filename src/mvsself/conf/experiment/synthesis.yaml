@@ -4,7 +4,7 @@
 #   python run.py -m experiment=synthesis
 #   python run.py task=summary summary.dir=outputs/experiment/synthesis/<time>
 # Each job reports held-out depth metrics; the point-cloud scores of the table come from
-# `task=eval ckpt=<job>/checkpoints/unsup_final.ckpt` on each job (README).
+# `task=eval ckpt=<job>/checkpoints/unsup_final.pt` on each job (docs/results.md).
 defaults:
   - override /data: dtu
   - override /trainer: gpu

@@ -1,4 +1,5 @@
-# Every path of a run comes from here. run.py sets MVSSELF_ROOT to the project folder.
+# Every path of a run comes from here: under MVSSELF_ROOT (run.py sets it to the checkout), else the
+# current folder (the installed `mvsself` command).
 root_dir: ${oc.env:MVSSELF_ROOT,.}
 # Datasets (the synthetic data is generated here on first use).
 data_dir: ${paths.root_dir}/data

@@ -2,7 +2,7 @@
 # Paper Table 5 (DTU): what each part of the pseudo labels contributes. One multirun of
 # LRI/HRR x Filtering on/off x MLF on/off (8 jobs; the paper's four rows are the filtered half),
 # each self-training T=2 rounds from the same unsupervised model:
-#   python run.py -m experiment=ablation ckpt=<main run>/checkpoints/unsup_final.ckpt
+#   python run.py -m experiment=ablation ckpt=<main run>/checkpoints/unsup_final.pt
 #   python run.py task=summary summary.dir=outputs/experiment/ablation/<time>
 # The axes are the option groups in experiment/ablation/ (inference, filtering, mlf).
 defaults:

@@ -6,6 +6,7 @@ defaults:
   - model: cvp_mvsnet
   - loss: unsupervised
   - optim: adam
+  - system: default
   - pseudo: default
   - eval: default
   - trainer: cpu

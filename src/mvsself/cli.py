@@ -1,0 +1,30 @@
+"""The command line: ``mvsself task=<name> [overrides]`` (also ``python -m mvsself`` and ``python run.py``).
+
+The configs ship inside the package (``pkg://mvsself.conf``); a user's own config folder joins them with
+Hydra's search path, ``mvsself --config-dir my_conf experiment=mine``, without touching the package.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+from mvsself.tasks import run_task
+from mvsself.tasks.runner import objective
+
+
+@hydra.main(version_base="1.3", config_path="pkg://mvsself.conf", config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    try:
+        metrics = run_task(cfg)
+    except Exception:
+        if HydraConfig.get().mode != RunMode.MULTIRUN:
+            raise
+        # one bad job must not end a sweep: its metrics.json says why, task=summary shows it
+        logging.getLogger("mvsself").exception("job %s failed", HydraConfig.get().job.num)
+        metrics = {}
+    return objective(cfg, metrics)  # what an optimising sweeper (optuna) reads
