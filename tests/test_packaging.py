@@ -76,3 +76,12 @@ def test_wheel_installs_and_runs_from_an_empty_folder_with_a_user_config_folder(
     assert json.loads((work / "out" / "metrics.json").read_text())["time/generate_s"] > 0
     assert (work / "out" / "mvsself.log").is_file()
     _run(fresh_python, "-m", "mvsself", "--help", cwd=work)
+
+    # a checkpoint that is none, or is missing: one line that names the file, no traceback
+    (work / "x.ckpt").write_text("not a checkpoint")
+    for ckpt, says in (("x.ckpt", "x.ckpt: not a PyTorch checkpoint"), ("nope.pt", "nope.pt: no such file")):
+        args = [mvsself, "task=eval", f"ckpt={ckpt}", "data.root=syn", "hydra.run.dir=bad", *overrides]
+        env = {k: v for k, v in os.environ.items() if k != "MVSSELF_ROOT"}
+        done = subprocess.run([str(a) for a in args], cwd=work, capture_output=True, text=True, env=env)
+        assert done.returncode == 2, done.stderr[-2000:]
+        assert says in done.stdout + done.stderr and "Traceback" not in done.stdout + done.stderr

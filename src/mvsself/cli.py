@@ -7,22 +7,31 @@ Hydra's search path, ``mvsself --config-dir my_conf experiment=mine``, without t
 from __future__ import annotations
 
 import logging
+import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from mvsself.io.errors import MVSFormatError
 from mvsself.tasks import run_task
 from mvsself.tasks.runner import objective
+
+# A file the user gave that is missing or not what it should be: its message names the file and says what is
+# wrong, so a traceback would only bury it.
+INPUT_ERRORS = (MVSFormatError, FileNotFoundError)
 
 
 @hydra.main(version_base="1.3", config_path="pkg://mvsself.conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     try:
         metrics = run_task(cfg)
-    except Exception:
+    except Exception as error:
         if HydraConfig.get().mode != RunMode.MULTIRUN:
+            if isinstance(error, INPUT_ERRORS):
+                logging.getLogger("mvsself").error("%s", error)
+                sys.exit(2)
             raise
         # one bad job must not end a sweep: its metrics.json says why, task=summary shows it
         logging.getLogger("mvsself").exception("job %s failed", HydraConfig.get().job.num)
