@@ -1,5 +1,9 @@
 # MVSNet's preprocessed DTU training set (Cameras/, Rectified/, Depths/) under `root`;
 # the standard MVSNet split lists ship with the package (mvsnet:train|val|test).
+defaults:
+  - base/loading@_here_
+  - _self_
+
 _target_: mvsself.data.DTUDataModule
 root: ${paths.data_dir}/dtu_training
 scans: {train: "mvsnet:train", val: "mvsnet:val", test: "mvsnet:test"}
@@ -12,11 +16,6 @@ layout: {}
 test_layout: {}
 # The image size the camera files' intrinsics were written for, when it differs from the images'.
 intrinsics_size: null
-n_src_views: {train: 2, val: 2, test: 4}
 lights: {train: [0, 1, 2, 3, 4, 5, 6], val: [3], test: [3]}
 depth_source: {train: none, val: gt, test: none}
-image_size: null
-image_set: train
-pseudo_dir: null
-batch_size: 1
 num_workers: 2

@@ -1,5 +1,9 @@
 # The built-in synthetic data: DTU-layout scenes generated into `root` on first use
 # (`python run.py task=generate data.root=DIR` writes them explicitly).
+defaults:
+  - base/loading@_here_
+  - _self_
+
 _target_: mvsself.data.SyntheticDataModule
 root: ${paths.data_dir}/synthetic
 generator:
@@ -33,13 +37,7 @@ generator:
   noise_std: 0.01
   gt_point_spacing: 1.0
   obs_mask_resolution: 4.0
-# Per split: source views, lights (null = every light the data has) and the depth label.
+# Per split: lights (null = every light the data has) and the depth label (source views: base/loading).
 # Ground truth on val/test is only ever used for metrics, never for training.
-n_src_views: {train: 2, val: 2, test: 4}
 lights: {train: null, val: ["${data.generator.test_light}"], test: ["${data.generator.test_light}"]}
 depth_source: {train: none, val: gt, test: gt}
-image_size: null
-image_set: train
-pseudo_dir: null
-batch_size: 1
-num_workers: 0

@@ -1,5 +1,9 @@
 # Tanks and Temples as preprocessed by MVSNet ({scene}/cams, {scene}/images, {scene}/pair.txt).
 # A split names a set (intermediate, advanced, training) or lists scenes.
+defaults:
+  - base/loading@_here_
+  - _self_
+
 _target_: mvsself.data.TanksDataModule
 root: ${paths.data_dir}/tankandtemples
 scenes: {train: [], val: [], test: intermediate}
@@ -7,11 +11,6 @@ scenes: {train: [], val: [], test: intermediate}
 eval_root: null
 layout: {}
 intrinsics_size: null
-n_src_views: {train: 2, val: 2, test: 4}
 lights: {train: [-1], val: [-1], test: [-1]}
 depth_source: {train: none, val: none, test: none}
-image_size: null
-image_set: train
-pseudo_dir: null
-batch_size: 1
 num_workers: 2
