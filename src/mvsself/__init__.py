@@ -1,3 +1,3 @@
 """mvsself: self-supervised multi-view stereo with a CVP-MVSNet backbone."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
