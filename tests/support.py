@@ -40,6 +40,15 @@ def tiny_generator(**overrides):
     return GeneratorConfig(**params)
 
 
+def write_log(path, poses: np.ndarray) -> None:
+    """A Tanks and Temples ``.log`` trajectory: per camera ``i i 0`` and its 4x4 camera-to-world pose."""
+    lines = []
+    for i, pose in enumerate(poses):
+        lines.append(f"{i} {i} 0")
+        lines += [" ".join(f"{v:.17g}" for v in row) for row in pose]
+    path.write_text("\n".join(lines) + "\n")
+
+
 def generator_overrides(cfg) -> list[str]:
     """Hydra overrides that make ``data.generator`` equal to ``cfg`` (so a generated folder is reused)."""
     from dataclasses import asdict

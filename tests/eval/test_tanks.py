@@ -31,6 +31,8 @@ from mvsself.io.errors import MVSFormatError
 from mvsself.io.ply import PointCloud, write_ply
 from mvsself.recon.registration import transform_points
 
+from support import write_log
+
 SCENE = "Barn"
 TAU = 0.01
 SQUARE = [[-0.6, -0.6, 0.0], [0.6, -0.6, 0.0], [0.6, 0.6, 0.0], [-0.6, 0.6, 0.0]]
@@ -74,21 +76,13 @@ def _write_matrix(path, matrix: np.ndarray) -> None:
     path.write_text("\n".join(" ".join(f"{v:.17g}" for v in row) for row in matrix) + "\n")
 
 
-def _write_log(path, poses: np.ndarray) -> None:
-    lines = []
-    for i, pose in enumerate(poses):
-        lines.append(f"{i} {i} 0")
-        lines += [" ".join(f"{v:.17g}" for v in row) for row in pose]
-    path.write_text("\n".join(lines) + "\n")
-
-
 def _write_scene(folder, points_gt, gt_T_colmap=None, crop=None, colmap_T_cam=None, scene=SCENE) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     write_ply(folder / f"{scene}.ply", PointCloud(np.asarray(points_gt, np.float32)))
     (folder / f"{scene}.json").write_text(json.dumps(crop or _crop_json(), indent=4))
     _write_matrix(folder / f"{scene}_trans.txt", np.eye(4) if gt_T_colmap is None else gt_T_colmap)
     if colmap_T_cam is not None:
-        _write_log(folder / f"{scene}_COLMAP_SfM.log", colmap_T_cam)
+        write_log(folder / f"{scene}_COLMAP_SfM.log", colmap_T_cam)
 
 
 @pytest.fixture

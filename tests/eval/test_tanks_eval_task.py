@@ -13,7 +13,7 @@ from mvsself.data.layouts import DTUTrainingLayout, parse_dtu_training_scan
 from mvsself.io import read_ply
 from mvsself.tasks.evaluate import evaluate_model
 
-from support import CONF, OracleNet, copy_as_test_layout
+from support import CONF, OracleNet, copy_as_test_layout, write_log
 
 
 def _ground_truth(tiny_synthetic, folder, shift=0.0):
@@ -32,20 +32,29 @@ def _ground_truth(tiny_synthetic, folder, shift=0.0):
     (folder / "scan1_trans.txt").write_text("\n".join(" ".join(map(str, row)) for row in gt_T_world))
 
 
+def _tanks_scan(layout_root, gt_root) -> TanksDataModule:
+    """The test-layout copy of the tiny scan as the test split of T&T data, with its ground truth folder."""
+    common = dict(
+        n_src_views={"train": 2, "val": 2, "test": 2}, depth_source={s: "none" for s in ("train", "val", "test")}
+    )
+    return TanksDataModule(str(layout_root), {"test": ["scan1"]}, eval_root=str(gt_root), **common)
+
+
+def _oracle_metrics(tiny_synthetic, datamodule, out_dir) -> dict:
+    """``evaluate_model`` of the exact depths of the tiny scan at dTau 2."""
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", ["eval.tanks_threshold=2.0", "eval.cloud_views=[]"])
+    root, _ = tiny_synthetic
+    return evaluate_model(cfg, OracleNet(parse_dtu_training_scan(root, 1, lights=[0])), datamodule, out_dir, "oracle")
+
+
 @pytest.mark.parametrize(("shift", "good"), [(0.0, True), (1000.0, False)])
 def test_fused_oracle_depths_score_against_tanks_ground_truth(tiny_synthetic, tmp_path, shift, good):
     layout_root = copy_as_test_layout(tiny_synthetic, tmp_path / "tanks")
     _ground_truth(tiny_synthetic, tmp_path / "gt" / "scan1", shift)
-    common = dict(
-        n_src_views={"train": 2, "val": 2, "test": 2}, depth_source={s: "none" for s in ("train", "val", "test")}
-    )
-    dm = TanksDataModule(str(layout_root), {"test": ["scan1"]}, eval_root=str(tmp_path / "gt"), **common)
+    dm = _tanks_scan(layout_root, tmp_path / "gt")
     assert dm.scenes("test")[0].eval_gt.tanks == tmp_path / "gt" / "scan1"
-    with initialize_config_dir(str(CONF), version_base="1.3"):
-        cfg = compose("config", ["eval.tanks_threshold=2.0", "eval.cloud_views=[]"])
-    root, _ = tiny_synthetic
-    oracle = OracleNet(parse_dtu_training_scan(root, 1, lights=[0]))
-    metrics = evaluate_model(cfg, oracle, dm, tmp_path / "eval", "oracle")
+    metrics = _oracle_metrics(tiny_synthetic, dm, tmp_path / "eval")
     assert metrics["tnt/threshold"] == 2.0
     if good:  # exact depths lie on the surface; the views see only part of it
         assert metrics["tnt/precision"] > 0.95 and 0.2 < metrics["tnt/recall"] < 1
@@ -69,25 +78,9 @@ def test_a_scan_with_its_own_trajectory_is_aligned_by_it(tiny_synthetic, tmp_pat
         [np.linalg.inv(read_cam_file(layout_root / f"scan1/cams/{v:08d}_cam.txt").cam_T_world) for v in views]
     )
     colmap_T_cam = np.linalg.inv(gt_T_colmap) @ world_T_cam  # the same cameras in the toolbox's COLMAP frame
-    for path, poses in (
-        (layout_root / "scan1" / "scan1.log", world_T_cam),
-        (gt_dir / "scan1_COLMAP_SfM.log", colmap_T_cam),
-    ):
-        path.write_text(
-            "".join(
-                f"{i} {i} 0\n" + "\n".join(" ".join(f"{x:.17g}" for x in row) for row in pose) + "\n"
-                for i, pose in enumerate(poses)
-            )
-        )
-    common = dict(
-        n_src_views={"train": 2, "val": 2, "test": 2}, depth_source={s: "none" for s in ("train", "val", "test")}
-    )
-    dm = TanksDataModule(str(layout_root), {"test": ["scan1"]}, eval_root=str(tmp_path / "gt"), **common)
+    write_log(layout_root / "scan1" / "scan1.log", world_T_cam)
+    write_log(gt_dir / "scan1_COLMAP_SfM.log", colmap_T_cam)
+    dm = _tanks_scan(layout_root, tmp_path / "gt")
     assert dm.scenes("test")[0].eval_gt.trajectory == layout_root / "scan1" / "scan1.log"
-    with initialize_config_dir(str(CONF), version_base="1.3"):
-        cfg = compose("config", ["eval.tanks_threshold=2.0", "eval.cloud_views=[]"])
-    root, _ = tiny_synthetic
-    metrics = evaluate_model(
-        cfg, OracleNet(parse_dtu_training_scan(root, 1, lights=[0])), dm, tmp_path / "eval", "oracle"
-    )
+    metrics = _oracle_metrics(tiny_synthetic, dm, tmp_path / "eval")
     assert metrics["tnt/precision"] > 0.95 and 0.2 < metrics["tnt/recall"] < 1

@@ -23,6 +23,12 @@ def _colour(values: np.ndarray, valid: np.ndarray, colormap: int) -> np.ndarray:
     return rgb
 
 
+def display_range(reference: np.ndarray) -> tuple[float, float]:
+    """The depths a depth picture's colours span: the 1st to 99th percentile of ``reference``'s (0 = none)."""
+    valid = reference[reference > 0]
+    return tuple(np.percentile(valid, (1, 99))) if len(valid) else (0.0, 1.0)
+
+
 def depth_picture(depth: np.ndarray, depth_range: tuple[float, float]) -> np.ndarray:
     """``(H, W)`` depth (0 = none) in ``depth_range`` -> near yellow, far purple."""
     low, high = depth_range
@@ -43,9 +49,8 @@ def maps_picture(depth: np.ndarray, confidence: np.ndarray, gt: np.ndarray | Non
     """One view's depth, confidence and (with ``gt``) error maps side by side; the depth's colours span the
     1st to 99th percentile of the ground truth's (else the map's own) depths."""
     reference = gt if gt is not None and (gt > 0).any() else depth
-    valid = reference[reference > 0]
-    depth_range = tuple(np.percentile(valid, (1, 99))) if len(valid) else (0.0, 1.0)
-    pictures, labels = [depth_picture(depth, depth_range), confidence_picture(confidence)], ["depth", "confidence"]
+    pictures = [depth_picture(depth, display_range(reference)), confidence_picture(confidence)]
+    labels = ["depth", "confidence"]
     if gt is not None:
         pictures.append(error_picture(depth, gt, max_error))
         labels.append(f"error (0-{max_error:g})")

@@ -22,7 +22,14 @@ from mvsself.eval.gt_free import (
     resize_mask,
     scene_photometric_errors,
 )
-from mvsself.eval.pictures import cloud_picture, confidence_picture, depth_picture, error_picture, side_by_side
+from mvsself.eval.pictures import (
+    cloud_picture,
+    confidence_picture,
+    depth_picture,
+    display_range,
+    error_picture,
+    side_by_side,
+)
 from mvsself.eval.report import write_pipeline_report
 from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth, read_log_trajectory
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
@@ -43,9 +50,7 @@ def write_maps(folder: Path, views: dict[int, ViewPrediction], max_error: float)
         write_pfm(f"{stem}_depth.pfm", view.depth)
         write_pfm(f"{stem}_conf.pfm", view.confidence)
         reference = view.gt_depth if view.gt_depth is not None else view.depth
-        valid = reference[reference > 0]
-        depth_range = tuple(np.percentile(valid, (1, 99))) if len(valid) else (0.0, 1.0)
-        write_image(f"{stem}_depth.png", depth_picture(view.depth, depth_range))
+        write_image(f"{stem}_depth.png", depth_picture(view.depth, display_range(reference)))
         write_image(f"{stem}_conf.png", confidence_picture(view.confidence))
         if view.gt_depth is not None:
             write_image(f"{stem}_error.png", error_picture(view.depth, view.gt_depth, max_error))
