@@ -8,9 +8,12 @@ images, pairs and ground truth come from the run's own composed config (``<run>/
     python bench/sweep_fusion.py outputs/pipeline/<date>_<time>
     python bench/sweep_fusion.py RUN --variants ours,fusibile      # names from VARIANTS below
     python bench/sweep_fusion.py RUN --stages init,iter2 --out sweep.csv
+    python bench/sweep_fusion.py RUN --oracle        # one more stage: the test views' true depths
 
 Prints one markdown row per (variant, stage, scan): points, accuracy, completeness, overall and
-f-scores, and the variant's mean over scans below; ``--out`` also writes them as CSV.
+f-scores, and the variant's mean over scans below; ``--out`` also writes them as CSV. ``--oracle``
+fuses the test views' ground-truth depths (confidence 1) as a stage named ``oracle``: what the
+fusion and the protocol give at that image size with perfect depth, the scale a stage's gain reads against.
 """
 
 from __future__ import annotations
@@ -54,16 +57,22 @@ VARIANTS = {
 }
 
 
-def stage_views(maps_dir: Path, dataset, scene_name: str) -> dict[int, ViewPrediction]:
+def stage_views(maps_dir: Path | None, dataset, scene_name: str) -> dict[int, ViewPrediction]:
+    """The maps of ``maps_dir`` as fusion inputs; ``None``: the samples' ground-truth depths (the oracle)."""
     views = {}
     for i, key in enumerate(dataset.keys):
         if dataset.scenes[key.scene].name != scene_name:
             continue
-        stem = maps_dir / f"{key.ref_view:08d}"
         sample = dataset[i]
+        if maps_dir is None:
+            depth = sample["depth"].numpy()
+            confidence = (depth > 0).astype(np.float32)
+        else:
+            stem = maps_dir / f"{key.ref_view:08d}"
+            depth, confidence = read_pfm(f"{stem}_depth.pfm"), read_pfm(f"{stem}_conf.pfm")
         views[key.ref_view] = ViewPrediction(
-            read_pfm(f"{stem}_depth.pfm"),
-            read_pfm(f"{stem}_conf.pfm"),
+            depth,
+            confidence,
             sample["intrinsics"][0].double().numpy(),
             sample["extrinsics"][0].double().numpy(),
             sample["images"][0].permute(1, 2, 0).numpy(),
@@ -77,15 +86,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {list(VARIANTS)}")
     parser.add_argument("--stages", default=None, help="comma-separated stage folders under eval/ (default: all)")
     parser.add_argument("--out", type=Path, default=None, help="also write the rows to this CSV file")
+    parser.add_argument("--oracle", action="store_true", help="add the test views' ground-truth depths as a stage")
     args = parser.parse_args(argv)
 
     cfg = OmegaConf.load(args.run / "config.yaml")
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.setup()
-    dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.get("image_size") else {}))
+    sizes = {"image_size": cfg.eval.image_size} if cfg.eval.get("image_size") else {}
+    dataset = datamodule.dataset("test", **sizes, **({"depth_source": "gt"} if args.oracle else {}))
     stages = (
         args.stages.split(",") if args.stages else sorted(p.name for p in (args.run / "eval").iterdir() if p.is_dir())
     )
+    if args.oracle and "oracle" not in stages:
+        stages.append("oracle")
     unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
     if unknown:
         sys.exit(f"unknown variants {unknown}; known: {list(VARIANTS)}")
@@ -96,8 +109,8 @@ def main(argv: list[str] | None = None) -> None:
             continue
         cache[scene.name] = load_dtu_ground_truth(gt)
         for stage in stages:
-            maps_dir = args.run / "eval" / stage / "maps" / scene.name
-            if not maps_dir.is_dir():
+            maps_dir = None if stage == "oracle" and args.oracle else args.run / "eval" / stage / "maps" / scene.name
+            if maps_dir is not None and not maps_dir.is_dir():
                 continue
             views = stage_views(maps_dir, dataset, scene.name)
             for name in args.variants.split(","):

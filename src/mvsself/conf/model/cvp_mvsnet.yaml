@@ -11,8 +11,9 @@ n_residual: 8
 # delta: hypotheses this many source-image pixels apart along the epipolar lines.
 pixel_interval: 1.0
 # Residual offsets k + 1/2, symmetric about the upsampled depth (the reference's k = -n/2 .. n/2 - 1 average
-# -1/2). Not the default: seed 1's synthetic init trained with them had a held-out median bias of +0.52 mm
-# instead of -0.92, but 9.12 mm mean error instead of 8.05.
+# -1/2). Not the default: with them one self-training round of the built-in demo helped seed 1 (held-out
+# 9.73 -> 6.12 mm, cloud 1.443 -> 1.311) but not seeds 2 and 3 (clouds 1.437 -> 1.844, 1.336 -> 1.436;
+# docs/results.md).
 centred_residuals: false
 # Depth upsampling between levels (the reference: bicubic).
 upsample_mode: bicubic
