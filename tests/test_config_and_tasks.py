@@ -174,6 +174,7 @@ TINY_PIPELINE = [
 ]
 
 
+@pytest.mark.slow  # about a minute: `make test-slow` (CI runs it after `make test`)
 def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic, tmp_path, monkeypatch):
     root, generator = tiny_synthetic
     cfg = _compose([f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE, "logger=[csv,tensorboard]"])
