@@ -8,6 +8,7 @@ its CPU time by operator family (3D convolutions, 2D convolutions, sampling, the
     python bench/profile_step.py                        # the demo's sizes: train 128x96, HRR 256x192
     python bench/profile_step.py --size 160x128         # the paper's training size (HRR at twice it)
     python bench/profile_step.py --threads 1 --repeats 5
+    python bench/profile_step.py --scan 12              # also: a scan's inference, with and without the feature cache
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from mvsself.losses import SynthesisLoss
 from mvsself.models import CVPMVSNet
+from mvsself.models.batch import FeatureCache, inference_mode, predict_sample
 
 
 def family(name: str, input_shapes: list) -> str:
@@ -59,6 +61,9 @@ def main() -> None:
     parser.add_argument("--size", default="128x96", help="training WxH (HRR runs at twice it, one level more)")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--scan", type=int, default=0, help="also infer a scan of this many views at the HRR size (2 and 4 sources)"
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -115,6 +120,43 @@ def main() -> None:
         print("\n| operators | CPU s | share |\n|---|---|---|")
         for k, v in sorted(families.items(), key=lambda kv: -kv[1]):
             print(f"| {k} | {v:.3f} | {v / total:.0%} |")
+    if args.scan:
+        scan_inference(net, args.scan, 2 * width, 2 * height, depth_min, depth_max)
+
+
+def scan_inference(net: CVPMVSNet, n_views: int, width: int, height: int, depth_min, depth_max) -> None:
+    """A scan's inference as evaluation and the pseudo labels run it: every view the reference of one
+    sample, its nearest views on a line the sources; each view's features computed per sample, or
+    once (``FeatureCache``, the default of ``predict_views``)."""
+    images = torch.rand(n_views, 3, height, width)
+    K, E = rig(1, n_views, width, height)
+    print(f"\n### a scan of {n_views} views, {width}x{height}, 3 levels: s per view\n")
+    print("| sources | per sample | feature cache | speed-up |\n|---|---|---|---|")
+    for n_src in (2, 4):
+        samples = []
+        for ref in range(n_views):
+            views = [ref, *sorted(range(n_views), key=lambda v: (abs(v - ref), v))[1 : n_src + 1]]
+            samples.append(
+                {
+                    "images": images[views],
+                    "intrinsics": K[0, views],
+                    "extrinsics": E[0, views],
+                    "depth_min": depth_min[0],
+                    "depth_max": depth_max[0],
+                    "scene": "scan",
+                    "view_ids": torch.tensor(views),
+                }
+            )
+        seconds = {}
+        for name, make_cache in (("per sample", lambda: None), ("cache", FeatureCache)):
+            cache = make_cache()
+            with inference_mode(net, "off"):
+                t0 = time.perf_counter()
+                for sample in samples:
+                    predict_sample(net, sample, 3, cache)
+            seconds[name] = (time.perf_counter() - t0) / n_views
+        per, cached = seconds["per sample"], seconds["cache"]
+        print(f"| {n_src} | {per:.3f} | {cached:.3f} | {per / cached:.2f}x |")
 
 
 if __name__ == "__main__":

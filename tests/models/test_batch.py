@@ -24,3 +24,69 @@ def test_auto_autocast_is_bf16_only_on_cpus_with_native_units():
     expected = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
     assert native_bf16_autocast(torch.device("cpu")) == ("bfloat16" if expected else None)
     CVPMVSNet(conv_autocast="auto")  # accepted
+
+
+def _scan_dataset(root, lights):
+    from mvsself.data import MVSDataset, parse_dtu_training_scan
+
+    return MVSDataset([parse_dtu_training_scan(root, 1, lights=lights)], n_src_views=2, lights=lights)
+
+
+def test_given_view_features_give_the_same_depths_and_bad_ones_are_refused(batch_factory):
+    torch.manual_seed(0)
+    net = CVPMVSNet(n_planes=8).eval()
+    b = batch_factory(V=3, H=48, W=64)
+    args = (b["images"], b["intrinsics"], b["extrinsics"], b["depth_min"], b["depth_max"])
+    with torch.no_grad():
+        plain = net(*args)
+        features = net.view_features(b["images"])
+        given = net(*args, features=features)
+        with pytest.raises(ValueError, match="features for 1 levels"):
+            net(*args, features=features[:1])
+        with pytest.raises(ValueError, match="level 0"):
+            net(*args, features=[features[0][:2], features[1]])
+    assert [len(level) for level in features] == [3, 3]
+    assert torch.equal(given.depth, plain.depth) and torch.equal(given.confidence, plain.confidence)
+
+
+def test_inference_computes_each_views_features_once_with_the_depths_of_plain_calls(tiny_synthetic):
+    from mvsself.models.batch import FeatureCache, predict_sample, predict_views
+
+    root, generator = tiny_synthetic
+    dataset = _scan_dataset(root, [0])
+    torch.manual_seed(0)
+    net = CVPMVSNet(n_planes=8)
+    counted = []
+    original = net.view_features
+    net.view_features = lambda images, n_levels=None: counted.append(images.shape[1]) or original(images, n_levels)
+    indices = range(len(dataset))
+    cached = [out.depth for _, out in predict_views(net, dataset, indices, n_levels=2, progress=False)]
+    assert sum(counted) == generator.n_views  # every view once, though each is in 3 samples' batches
+    plain = [out.depth for _, out in predict_views(net, dataset, indices, 2, progress=False, cache_bytes=0)]
+    assert sum(counted) == generator.n_views  # cache_bytes=0: the network computes them itself
+    for a, b in zip(cached, plain, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=0)
+    # An entry only serves the identical image: the same view under another light is computed anew.
+    cache = FeatureCache()
+    with torch.no_grad():
+        predict_sample(net.eval(), dataset[0], 2, cache)
+        other_light = _scan_dataset(root, [1])[0]
+        assert not torch.equal(other_light["images"][0], dataset[0]["images"][0])
+        predict_sample(net, other_light, 2, cache)
+    assert (cache.hits, cache.misses) == (0, 6)
+
+
+def test_the_feature_cache_drops_the_least_recently_used_views_beyond_its_budget(tiny_synthetic):
+    from mvsself.models.batch import FeatureCache, predict_sample
+
+    root, _ = tiny_synthetic
+    dataset = _scan_dataset(root, [0])
+    net = CVPMVSNet(n_planes=8).eval()
+    levels = net.view_features(dataset[0]["images"][None, :1], 2)
+    one_view = sum(level[0].numel() * level[0].element_size() for level in levels)
+    cache = FeatureCache(max_bytes=3 * one_view)
+    with torch.no_grad():
+        for i in range(len(dataset)):
+            predict_sample(net, dataset[i], 2, cache)
+    assert len(cache._entries) == 3 and cache._bytes == 3 * one_view
+    assert cache.hits + cache.misses == 3 * len(dataset)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 
 import torch
@@ -43,11 +44,74 @@ def inference_mode(net: nn.Module, autocast: str | None = None) -> Iterator[None
             net.conv_autocast = previous
 
 
-def predict_sample(net: nn.Module, sample: dict, n_levels: int | None = None) -> CVPMVSNetOutput:
-    """The network on one :class:`~mvsself.types.MVSSample` (no batch dimension), on the network's device."""
+# Of a scan's views' features (1.2 MB a view at 256x192, 160 MB at 1600x1200), inference keeps this much.
+FEATURE_CACHE_BYTES = 1 << 30
+
+
+class FeatureCache:
+    """Each view's 2D features, computed once and reused by every sample that shows the view.
+
+    In a scan's inference a view is the reference of one sample and a source of about ``N`` more;
+    the 2D CNN is a third of a view's time at 2 sources, more at 4. Entries are keyed by scene and
+    view and hit only for an identical image (another light or size is another entry); the least
+    recently used go once the features held pass ``max_bytes``.
+    """
+
+    def __init__(self, max_bytes: int = FEATURE_CACHE_BYTES) -> None:
+        self.max_bytes = int(max_bytes)
+        self._entries: OrderedDict[tuple[str, int], tuple[Tensor, list[Tensor], int]] = OrderedDict()
+        self._bytes = 0
+        self.hits = self.misses = 0
+
+    def features(self, net: nn.Module, batch: dict, n_levels: int | None) -> list[list[Tensor]]:
+        """Per level, per view of ``batch`` (one sample), the features ``net.view_features`` gives."""
+        images, scene = batch["images"][0], batch["scene"][0]
+        views = [int(v) for v in batch["view_ids"][0]]
+        found: dict[int, list[Tensor]] = {}
+        for j, view in enumerate(views):
+            entry = self._entries.get((scene, view))
+            if entry is not None and entry[0].shape == images[j].shape and torch.equal(entry[0], images[j]):
+                self._entries.move_to_end((scene, view))
+                found[j] = entry[1]
+        missing = [j for j in range(len(views)) if j not in found]
+        self.hits += len(found)
+        self.misses += len(missing)
+        if missing:
+            computed = net.view_features(images[missing].unsqueeze(0), n_levels)
+            for k, j in enumerate(missing):
+                found[j] = [level[k] for level in computed]
+                self._store((scene, views[j]), images[j], found[j])
+        return [[found[j][level] for j in range(len(views))] for level in range(len(found[0]))]
+
+    def _store(self, key: tuple[str, int], image: Tensor, feats: list[Tensor]) -> None:
+        size = sum(f.numel() * f.element_size() for f in feats)
+        if key in self._entries:
+            self._bytes -= self._entries.pop(key)[2]
+        self._entries[key] = (image, feats, size)
+        self._bytes += size
+        while self._bytes > self.max_bytes and len(self._entries) > 1:
+            self._bytes -= self._entries.popitem(last=False)[1][2]
+
+
+def predict_sample(
+    net: nn.Module, sample: dict, n_levels: int | None = None, cache: FeatureCache | None = None
+) -> CVPMVSNetOutput:
+    """The network on one :class:`~mvsself.types.MVSSample` (no batch dimension), on the network's
+    device; with ``cache``, each view's features come from it (computed there once)."""
     device = next(net.parameters()).device
     batch = {k: v.unsqueeze(0).to(device) if isinstance(v, Tensor) else [v] for k, v in sample.items()}
-    return forward_batch(net, batch, n_levels)
+    if cache is None or not hasattr(net, "view_features"):
+        return forward_batch(net, batch, n_levels)
+    features = cache.features(net, batch, n_levels)
+    return net(
+        batch["images"],
+        batch["intrinsics"],
+        batch["extrinsics"],
+        batch["depth_min"],
+        batch["depth_max"],
+        n_levels=n_levels,
+        features=features,
+    )
 
 
 def predict_views(
@@ -58,11 +122,14 @@ def predict_views(
     autocast: str | None = None,
     progress: bool = True,
     desc: str = "predict",
+    cache_bytes: int = FEATURE_CACHE_BYTES,
 ) -> Iterator[tuple[dict, CVPMVSNetOutput]]:
     """``(sample, output)`` for the samples ``indices`` of ``dataset``, in order, with ``net`` in
-    :func:`inference_mode`: the one inference loop of evaluation and of the pseudo labels."""
+    :func:`inference_mode`: the one inference loop of evaluation and of the pseudo labels. Each
+    view's features are computed once while they fit ``cache_bytes`` (0: every sample its own)."""
     indices = list(indices)
+    cache = FeatureCache(cache_bytes) if cache_bytes > 0 else None
     with inference_mode(net, autocast):
         for i in tqdm(indices, desc=desc, disable=not progress, leave=False):
             sample = dataset[i]
-            yield sample, predict_sample(net, sample, n_levels)
+            yield sample, predict_sample(net, sample, n_levels, cache)

@@ -442,6 +442,16 @@ def level_intrinsics(K: Tensor, level: int, *, reference_compat: bool = False) -
     return scale_intrinsics(K, s, s)
 
 
+def _check_features(features: Sequence[Sequence[Tensor]], pyramid: list[Tensor]) -> None:
+    if len(features) != len(pyramid):
+        raise ValueError(f"features for {len(features)} levels, the network runs {len(pyramid)}")
+    for level, (feats, images) in enumerate(zip(features, pyramid, strict=True)):
+        B, V, _, h, w = images.shape
+        if len(feats) != V or any(f.shape[0] != B or f.shape[-2:] != (h, w) for f in feats):
+            shapes = [tuple(f.shape) for f in feats]
+            raise ValueError(f"level {level}: features {shapes} do not fit {V} views of {B}x{h}x{w}")
+
+
 class CVPMVSNet(nn.Module):
     """CVP-MVSNet; the defaults build the reference architecture (551,585 trainable parameters).
 
@@ -587,6 +597,7 @@ class CVPMVSNet(nn.Module):
         depth_max: Tensor,
         n_levels: int | None = None,
         keep_volumes: bool | None = None,
+        features: Sequence[Sequence[Tensor]] | None = None,
     ) -> CVPMVSNetOutput:
         """Depth of view 0 of every sample.
 
@@ -598,6 +609,8 @@ class CVPMVSNet(nn.Module):
             n_levels: pyramid levels (default: the constructor's).
             keep_volumes: keep the per-level probability volumes and hypotheses in the output;
                 default: only when autograd is enabled.
+            features: the views' 2D features as :meth:`view_features` gives them for ``images``
+                (per level, per view), instead of computing them here.
 
         Returns:
             :class:`CVPMVSNetOutput`; tensors in ``images``' dtype and device.
@@ -618,6 +631,8 @@ class CVPMVSNet(nn.Module):
         depth_max = torch.as_tensor(depth_max, dtype=dtype, device=device).reshape(-1).expand(B)
 
         pyramid = self._image_pyramid(images, L)
+        if features is not None:
+            _check_features(features, pyramid)
         Ks = [level_intrinsics(intrinsics, level, reference_compat=self.reference_compat) for level in range(L)]
         src_T_ref = relative_pose(extrinsics[:, :1], extrinsics[:, 1:])  # (B, N, 4, 4)
 
@@ -627,7 +642,7 @@ class CVPMVSNet(nn.Module):
         depth = prob = None
         for level in range(L - 1, -1, -1):  # coarsest first
             K = Ks[level]
-            feats = self._features(pyramid[level])
+            feats = self._features(pyramid[level]) if features is None else list(features[level])
             h, w = feats[0].shape[-2:]
             if level == L - 1:
                 hypo, cost = self._coarse_level(feats, K, src_T_ref, depth_min, depth_max)
@@ -660,6 +675,13 @@ class CVPMVSNet(nn.Module):
             intrinsics=Ks,
             images=[crop(p, lv) for p, lv in zip(pyramid, levels, strict=True)],
         )
+
+    def view_features(self, images: Tensor, n_levels: int | None = None) -> list[list[Tensor]]:
+        """The 2D features of ``images`` ``(B, V, 3, H, W)`` that :meth:`forward` computes: per level
+        (level 0 first) ``V`` tensors ``(B, C, h_l, w_l)``. A view's features depend on its image alone,
+        so inference over the samples of a scan can compute them once per view (``forward(features=)``)."""
+        L = self.n_levels if n_levels is None else int(n_levels)
+        return [self._features(level) for level in self._image_pyramid(images, L)]
 
     def _image_pyramid(self, images: Tensor, n_levels: int) -> list[Tensor]:
         """``(B, V, 3, H_l, W_l)`` per level, level 0 first: the images padded at the bottom / right to a
