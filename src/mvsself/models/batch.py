@@ -13,8 +13,12 @@ from tqdm import tqdm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput, check_conv_autocast
 
 
-def forward_batch(net: nn.Module, batch: dict, n_levels: int | None = None) -> CVPMVSNetOutput:
-    """``net(images, intrinsics, extrinsics, depth_min, depth_max)`` with the batch's tensors."""
+def forward_batch(
+    net: nn.Module, batch: dict, n_levels: int | None = None, features: list[list[Tensor]] | None = None
+) -> CVPMVSNetOutput:
+    """``net(images, intrinsics, extrinsics, depth_min, depth_max)`` with the batch's tensors (and the
+    views' precomputed ``features``, where given)."""
+    given = {} if features is None else {"features": features}
     return net(
         batch["images"],
         batch["intrinsics"],
@@ -22,6 +26,7 @@ def forward_batch(net: nn.Module, batch: dict, n_levels: int | None = None) -> C
         batch["depth_min"],
         batch["depth_max"],
         n_levels=n_levels,
+        **given,
     )
 
 
@@ -102,16 +107,7 @@ def predict_sample(
     batch = {k: v.unsqueeze(0).to(device) if isinstance(v, Tensor) else [v] for k, v in sample.items()}
     if cache is None or not hasattr(net, "view_features"):
         return forward_batch(net, batch, n_levels)
-    features = cache.features(net, batch, n_levels)
-    return net(
-        batch["images"],
-        batch["intrinsics"],
-        batch["extrinsics"],
-        batch["depth_min"],
-        batch["depth_max"],
-        n_levels=n_levels,
-        features=features,
-    )
+    return forward_batch(net, batch, n_levels, cache.features(net, batch, n_levels))
 
 
 def predict_views(
