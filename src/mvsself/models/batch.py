@@ -49,7 +49,8 @@ def inference_mode(net: nn.Module, autocast: str | None = None) -> Iterator[None
             net.conv_autocast = previous
 
 
-# Of a scan's views' features (1.2 MB a view at 256x192, 160 MB at 1600x1200), inference keeps this much.
+# Of a scan's views' features (16 channels: 4 MB a view at 256x192 with 3 levels, 164 MB at 1600x1200 with 5),
+# inference keeps this much.
 FEATURE_CACHE_BYTES = 1 << 30
 
 
