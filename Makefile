@@ -16,12 +16,13 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# more pytest options through PYTEST_ARGS, e.g. `make test PYTEST_ARGS=--durations=20`
 test: setup
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
 
 # the long end-to-end and multi-process tests (minutes each)
 test-slow: setup
-	$(VENV)/bin/python -m pytest -q -m slow
+	$(VENV)/bin/python -m pytest -q -m slow $(PYTEST_ARGS)
 
 run: setup
 	$(VENV)/bin/python run.py
