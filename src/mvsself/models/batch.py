@@ -76,7 +76,7 @@ class FeatureCache:
         found: dict[int, list[Tensor]] = {}
         for j, view in enumerate(views):
             entry = self._entries.get((scene, view))
-            if entry is not None and entry[0].shape == images[j].shape and torch.equal(entry[0], images[j]):
+            if entry is not None and torch.equal(entry[0], images[j]):  # False for another size too
                 self._entries.move_to_end((scene, view))
                 found[j] = entry[1]
         missing = [j for j in range(len(views)) if j not in found]

@@ -620,9 +620,7 @@ class CVPMVSNet(nn.Module):
         B, V, _, H, W = images.shape
         if V < 2:
             raise ValueError("CVP-MVSNet needs a reference view and at least one source view")
-        L = self.n_levels if n_levels is None else int(n_levels)
-        if L < 1:
-            raise ValueError(f"n_levels must be >= 1, got {L}")
+        L = self._levels(n_levels)
         keep = torch.is_grad_enabled() if keep_volumes is None else bool(keep_volumes)
         dtype, device = images.dtype, images.device
         intrinsics = intrinsics.to(dtype)
@@ -680,8 +678,13 @@ class CVPMVSNet(nn.Module):
         """The 2D features of ``images`` ``(B, V, 3, H, W)`` that :meth:`forward` computes: per level
         (level 0 first) ``V`` tensors ``(B, C, h_l, w_l)``. A view's features depend on its image alone,
         so inference over the samples of a scan can compute them once per view (``forward(features=)``)."""
+        return [self._features(level) for level in self._image_pyramid(images, self._levels(n_levels))]
+
+    def _levels(self, n_levels: int | None) -> int:
         L = self.n_levels if n_levels is None else int(n_levels)
-        return [self._features(level) for level in self._image_pyramid(images, L)]
+        if L < 1:
+            raise ValueError(f"n_levels must be >= 1, got {L}")
+        return L
 
     def _image_pyramid(self, images: Tensor, n_levels: int) -> list[Tensor]:
         """``(B, V, 3, H_l, W_l)`` per level, level 0 first: the images padded at the bottom / right to a
