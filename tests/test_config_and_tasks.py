@@ -184,7 +184,7 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
         assert saved[f"{stage}/depth/abs_err"] > 0, stage
         assert f"{stage}/pcd/overall" in saved and f"{stage}/pcd/fscore" in saved
         assert (tmp_path / "eval" / stage / "scan2.ply").is_file()
-    assert saved["init/before/depth/abs_err"] > 0
+    assert not any(k.startswith("init/before/") for k in saved)  # no untrained evaluation in the pipeline
     for k in (1, 2):
         assert 0 <= saved[f"pseudo/iter{k}/coverage"] <= 1
         assert f"pseudo/iter{k}/time/infer_s" in saved
@@ -205,7 +205,6 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     again = run_task(cfg, run_dir=tmp_path)
     assert evaluated == []
     assert again["iter2/depth/abs_err"] == metrics["iter2/depth/abs_err"]
-    assert "init/before/depth/abs_err" not in again
     assert again["time/self_train_s"] < metrics["time/self_train_s"]
     # other evaluation settings: every stage is evaluated again
     with open_dict(cfg):

@@ -437,7 +437,7 @@ def test_preset_trains_one_step(name, tiny, tmp_path):
     checkpoints = tmp_path / "checkpoints"
     checkpoints.mkdir()
     run = {
-        "train_unsup": lambda c, m: train_unsup(c, tmp_path, m, evaluate_after=False),
+        "train_unsup": lambda c, m: train_unsup(c, tmp_path, m, evaluate=False),
         "train_sup": lambda c, m: train_sup(c, tmp_path, m),
         "self_train": lambda c, m: self_train(c, tmp_path, m, evaluate_after=False),
     }

@@ -41,7 +41,7 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
         log.info("unsupervised initialisation: found %s, not retraining", init_ckpt)
     else:
         init: dict = {}
-        train_unsup(cfg, run_dir, init, evaluate_after=False)
+        train_unsup(cfg, run_dir, init, evaluate=False)  # the evaluation below scores it
         metrics.update({k if k.startswith(("data/", "time/")) else f"init/{k}": v for k, v in init.items()})
     metrics["time/init_s"] = time.perf_counter() - start
 

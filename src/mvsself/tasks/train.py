@@ -36,14 +36,17 @@ def _from_ckpt(cfg: DictConfig, net: torch.nn.Module) -> torch.nn.Module:
     return net
 
 
-def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
+def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
+    """``evaluate``: the held-out error before and after training. The pipeline turns it off: it scores every
+    stage's model after training, and no report shows an untrained network's error."""
     datamodule = prepare_data(cfg, metrics)
     module = build_system(cfg, "unsupervised")
     net = module.net
-    before = evaluate_held_out(cfg, net, datamodule, "held-out views, untrained")
-    metrics.update({f"before/{k}": v for k, v in before.items()})
+    if evaluate:
+        before = evaluate_held_out(cfg, net, datamodule, "held-out views, untrained")
+        metrics.update({f"before/{k}": v for k, v in before.items()})
     trainer = build_trainer(cfg, stage="unsup")
     trainer.fit(module, datamodule=datamodule)
     save_weights(net, run_dir / "checkpoints" / "unsup_final.pt", "unsup")
-    if evaluate_after:  # after fit: under DDP each rank its share of the views
+    if evaluate:  # after fit: under DDP each rank its share of the views
         metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, trained", trainer))
