@@ -8,7 +8,8 @@ epochs_per_round: 1
 batches_per_epoch: 120
 # Each outer iteration trains with a fresh optimiser and learning-rate schedule, from: continue (the
 # previous iteration's weights), restart (the unsupervised weights) or scratch (a new random
-# initialisation, as the reference retrains every iteration; it needs init-length rounds).
+# initialisation, as the reference retrains every iteration; it needs long rounds: 300 steps from scratch
+# at 1e-3 converged in 2 of 4 fits here, on labels and on ground truth alike, docs/results.md).
 weights: continue
 # Loss on the labels: l1 (paper eq. 1) or smooth_l1 (the reference code's, beta 1 scene unit).
 loss: l1
