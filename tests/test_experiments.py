@@ -439,7 +439,7 @@ def test_preset_trains_one_step(name, tiny, tmp_path):
     run = {
         "train_unsup": lambda c, m: train_unsup(c, tmp_path, m, evaluate=False),
         "train_sup": lambda c, m: train_sup(c, tmp_path, m),
-        "self_train": lambda c, m: self_train(c, tmp_path, m, evaluate_after=False),
+        "self_train": lambda c, m: self_train(c, tmp_path, m, evaluate=False),
     }
     prefix = {"train_unsup": "unsup", "train_sup": "sup", "self_train": "self"}
     for stage in STAGES[task]:

@@ -50,7 +50,7 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     with open_dict(self_cfg):
         self_cfg.ckpt = str(init_ckpt)
     trained: dict = {}
-    self_train(self_cfg, run_dir, trained, evaluate_after=False)
+    self_train(self_cfg, run_dir, trained, evaluate=False)
     metrics.update({k: v for k, v in trained.items() if k.startswith(("pseudo/", "time/"))})
     metrics["time/self_train_s"] = time.perf_counter() - start
 

@@ -17,7 +17,8 @@ from mvsself.tasks.train import build_net, build_system
 log = logging.getLogger(__name__)
 
 
-def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bool = True) -> None:
+def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
+    """``evaluate``: the held-out error after training (the pipeline scores every stage itself)."""
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
     datamodule = prepare_data(cfg, metrics)
@@ -41,7 +42,7 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate_after: bo
         log.info("self-training: resuming from %s", resume)
     trainer.fit(module, datamodule=datamodule, ckpt_path=resume if resume and resume.is_file() else None)
     metrics.update(callback.metrics)
-    if evaluate_after:
+    if evaluate:
         metrics.update(evaluate_held_out(cfg, net, datamodule, "held-out views, self-trained", trainer))
 
 
