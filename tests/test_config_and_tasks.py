@@ -205,6 +205,7 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     again = run_task(cfg, run_dir=tmp_path)
     assert evaluated == []
     assert again["iter2/depth/abs_err"] == metrics["iter2/depth/abs_err"]
+    assert "init/before/depth/abs_err" not in again
     assert again["time/self_train_s"] < metrics["time/self_train_s"]
     # other evaluation settings: every stage is evaluated again
     with open_dict(cfg):
