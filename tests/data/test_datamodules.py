@@ -78,3 +78,26 @@ def test_image_of_wrong_size_is_named(tiny_synthetic, tmp_path):
     with pytest.raises(MVSFormatError, match="image is 12x10") as info:
         ds[0]
     assert str(bad) in str(info.value)
+
+
+def test_resize_depth_reads_a_plane_at_the_new_pixel_centres():
+    """A slanted plane rendered exactly at 64x48 and at 32x24: halving the fine map gives the coarse map
+    (block means, to the depth's curvature within a block), where nearest neighbour reads a pixel a quarter of
+    a coarse pixel off; a block across a depth edge gets no depth; other factors stay nearest neighbour."""
+    from mvsself.data.transforms import resize_depth
+
+    def plane(width: int, height: int) -> np.ndarray:
+        # depth of the plane z = 500 + 0.5 x (camera frame) seen by f = width, centre at (width - 1) / 2
+        u, v = np.meshgrid(np.arange(width), np.arange(height))
+        x_over_z = (u - (width - 1) / 2) / width
+        return (500.0 / (1 - 0.5 * x_over_z) + 0 * v).astype(np.float32)
+
+    fine, coarse = plane(64, 48), plane(32, 24)
+    halved = resize_depth(fine, (32, 24))
+    assert np.abs(halved - coarse).max() < 0.02 * np.abs(np.diff(coarse, axis=1)).max()
+    nearest = fine[1::2, 1::2]
+    assert np.abs(nearest - coarse).mean() > 10 * np.abs(halved - coarse).mean()
+    edge = fine.copy()
+    edge[:, 33:] += 100.0  # a depth step inside the block of columns 32-33
+    assert (resize_depth(edge, (32, 24))[:, 16] == 0).all() and (resize_depth(edge, (32, 24))[:, 15] > 0).all()
+    assert resize_depth(fine, (48, 36)).shape == (36, 48)

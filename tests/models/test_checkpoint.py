@@ -11,7 +11,7 @@ from mvsself.models import CVPMVSNet, extract_state_dict, load_reference_checkpo
 @pytest.fixture
 def trained(batch_factory):
     torch.manual_seed(0)
-    model = CVPMVSNet(n_planes=8)
+    model = CVPMVSNet(n_planes=8, inference_batch_norm="running")  # outputs that depend on the buffers
     for bn in model.modules():  # non-default buffers, so that they must round-trip too
         if isinstance(bn, torch.nn.BatchNorm3d):
             bn.running_mean.uniform_(-0.1, 0.1)
@@ -25,6 +25,7 @@ def trained(batch_factory):
 
 
 def _same_outputs(model, batch, expected):
+    model.inference_batch_norm = "running"
     with torch.no_grad():
         out = model.eval()(**batch, n_levels=2)
     torch.testing.assert_close(out.depth, expected.depth, rtol=0, atol=0)

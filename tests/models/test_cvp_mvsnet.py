@@ -158,8 +158,8 @@ def test_volumes_are_dropped_without_autograd_and_results_unchanged(batch_factor
 def test_fast_kernels_do_not_change_the_numbers(batch_factory, train, B):
     """Channels-last, permuted spatial axes (B = 1 on CPU) and folded batch norm are speed-only."""
     torch.manual_seed(0)
-    fast = CVPMVSNet(n_planes=8).train(train)
-    plain = CVPMVSNet(n_planes=8, fast_kernels=False).train(train)
+    fast = CVPMVSNet(n_planes=8, inference_batch_norm="running").train(train)  # eval: folded running statistics
+    plain = CVPMVSNet(n_planes=8, fast_kernels=False, inference_batch_norm="running").train(train)
     plain.load_state_dict(fast.state_dict())
     for m in (fast, plain):  # non-trivial batch-norm statistics for the eval-mode folding
         for bn in m.modules():
@@ -171,6 +171,32 @@ def test_fast_kernels_do_not_change_the_numbers(batch_factory, train, B):
     a, b = run(fast, batch, n_levels=2), run(plain, batch, n_levels=2)
     for x, y in zip(a.depths + a.prob_volumes, b.depths + b.prob_volumes, strict=True):
         torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_batch_norm_on_the_batch_statistics_outside_training(batch_factory, fast):
+    """``inference_batch_norm="batch"``: eval mode normalises as a training step does (same depths, without
+    autograd), never touches the running statistics, and differs from the running-statistics eval."""
+    torch.manual_seed(0)
+    net = CVPMVSNet(n_planes=8, fast_kernels=fast, inference_batch_norm="batch")
+    for bn in net.modules():
+        if isinstance(bn, torch.nn.BatchNorm3d):
+            bn.running_mean.uniform_(-0.5, 0.5)
+            bn.running_var.uniform_(0.2, 3.0)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    batch = batch_factory(B=1, H=32, W=32)
+    with torch.no_grad():
+        evaluated = run(net.eval(), batch, n_levels=2).depth
+    assert all(torch.equal(v, before[k]) for k, v in net.state_dict().items())
+    trained = run(net.train(), batch, n_levels=2).depth.detach()
+    torch.testing.assert_close(evaluated, trained, rtol=1e-5, atol=1e-4)
+    net.load_state_dict(before)
+    net.inference_batch_norm = "running"
+    with torch.no_grad():
+        running = run(net.eval(), batch, n_levels=2).depth
+    assert (running - evaluated).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="inference_batch_norm"):
+        CVPMVSNet(inference_batch_norm="own")
 
 
 def test_conv_autocast_runs_and_returns_the_input_dtype(batch_factory):

@@ -18,7 +18,7 @@ defaults:
   - experiment: null
   - sweep: null
 
-# generate | train_unsup | self_train | pseudo | eval | pipeline | summary
+# generate | train_unsup | self_train | pseudo | eval | pipeline | control | summary
 task: pipeline
 seed: 1
 # A checkpoint to start from or evaluate (task=eval).
@@ -29,6 +29,11 @@ optimized_metric: null
 on_nonfinite_loss: raise
 # Depth-error thresholds (scene units) of the depth/within_<t> metrics.
 depth_thresholds: [2.0, 4.0, 8.0]
+# task=control: from one initialisation, `steps` more unsupervised steps, one label round of `steps` and
+# `steps` on the ground truth, each scored (experiment=control_cpu; src/mvsself/tasks/control.py).
+control:
+  steps: ${pseudo.batches_per_epoch}
+  evaluate_init: true
 # task=summary: the multirun folder to summarise, which metrics (keys ending so), the heat map's.
 summary:
   dir: null

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from mvsself.geometry.cameras import scale_intrinsics
+from mvsself.geometry.resample import downsample_depth
 from mvsself.io import MVSFormatError
 from mvsself.types import Camera
 
@@ -45,7 +46,17 @@ def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resampling at the new pixel centres (never blends depths across an edge)."""
-    if (depth.shape[1], depth.shape[0]) == tuple(size):
+    """``(H, W)`` depth (0 = none) at ``size`` (width, height), read at the new pixels' centres.
+
+    Smaller by integer factors: each pixel's block mean, none across a depth edge
+    (:func:`~mvsself.geometry.resample.downsample_depth`; nearest neighbour would read a pixel a
+    quarter of a new pixel off the centre at a factor of 2). Otherwise nearest neighbour at the new
+    centres (never blends depths across an edge).
+    """
+    (width, height) = tuple(size)
+    if (depth.shape[1], depth.shape[0]) == (width, height):
         return depth
-    return cv2.resize(depth, tuple(size), interpolation=cv2.INTER_NEAREST_EXACT)
+    if depth.shape[0] % height == 0 and depth.shape[1] % width == 0 and height < depth.shape[0]:
+        block_mean = downsample_depth(torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None], (height, width))
+        return block_mean[0].numpy().astype(depth.dtype, copy=False)
+    return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST_EXACT)

@@ -2,7 +2,9 @@
 
 Over the labelled pixels (``mask``; label 0 = none): ``abs_err`` mean absolute error (scene
 units), ``rel_err`` mean absolute relative error, ``bias`` mean signed error (depth - label; negative:
-nearer the camera than the label), ``within_<t>`` fraction with error <= t.
+nearer the camera than the label), ``median_bias`` its median (the lean of the bulk of the pixels, which
+the tails decide the mean of; from a histogram of ``BIAS_BINS`` bins of the smallest threshold / 40,
+outliers in the end bins), ``within_<t>`` fraction with error <= t.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ from tqdm import tqdm
 
 from mvsself import dist
 from mvsself.models.batch import forward_batch
+
+
+BIAS_BINS = 2000
 
 
 def threshold_name(threshold: float) -> str:
@@ -33,6 +38,7 @@ class DepthMetrics(Metric):
         self.add_state("signed_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("within", default=torch.zeros(len(self.thresholds), dtype=torch.float64), dist_reduce_fx="sum")
         self.add_state("count", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("signed_hist", default=torch.zeros(BIAS_BINS, dtype=torch.float64), dist_reduce_fx="sum")
 
     def update(self, depth: Tensor, label: Tensor, mask: Tensor | None = None) -> None:
         """``depth``, ``label`` ``(B, H, W)``; ``mask`` defaults to ``label > 0``."""
@@ -45,6 +51,9 @@ class DepthMetrics(Metric):
         if self.thresholds:
             self.within += torch.stack([(error <= t).sum() for t in self.thresholds]).double()
         self.count += mask.sum()
+        width = bias_bin_width(self.thresholds)
+        index = (signed / width + BIAS_BINS / 2).floor().clamp(0, BIAS_BINS - 1).long()
+        self.signed_hist += torch.bincount(index, minlength=BIAS_BINS).double()
 
     def compute(self) -> dict[str, Tensor]:
         return depth_errors(self.metric_state, self.thresholds)
@@ -55,7 +64,25 @@ def depth_errors(sums: Mapping[str, Tensor], thresholds: Sequence[float]) -> dic
     n = sums["count"].clamp_min(1)
     result = {"abs_err": sums["abs_sum"] / n, "rel_err": sums["rel_sum"] / n, "bias": sums["signed_sum"] / n}
     result.update({threshold_name(t): sums["within"][i] / n for i, t in enumerate(thresholds)})
+    if "signed_hist" in sums:
+        result["median_bias"] = histogram_median(sums["signed_hist"], bias_bin_width(thresholds))
     return result
+
+
+def bias_bin_width(thresholds: Sequence[float]) -> float:
+    return min(thresholds, default=2.0) / 40
+
+
+def histogram_median(counts: Tensor, width: float) -> Tensor:
+    """The median of values binned as ``DepthMetrics`` bins them, linear within its bin (no values: 0)."""
+    total = counts.sum()
+    if total <= 0:
+        return torch.zeros((), dtype=torch.float64)
+    cumulative = counts.cumsum(0)
+    i = int(torch.searchsorted(cumulative, total / 2))
+    below = cumulative[i - 1] if i > 0 else torch.zeros((), dtype=torch.float64)
+    inside = (total / 2 - below) / counts[i].clamp_min(1)
+    return (i + inside - BIAS_BINS / 2) * width
 
 
 def merged_depth_errors(shares: Sequence[Mapping[str, Tensor]], thresholds: Sequence[float]) -> dict[str, float]:

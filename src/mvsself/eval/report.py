@@ -75,17 +75,21 @@ def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> li
         points = m.get("points")
         row = [str(k), _fmt(m.get("kept_fraction"), True), f"{int(points):,}" if points is not None else "–"]
         row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err")), _fmt(m.get("model_abs_err"))]
+        row += [_fmt(m.get("median_bias")), _fmt(m.get("model_median_bias"))]
         row += [_fmt(m.get(threshold_name(t)), True) for t in thresholds]
         row += [_fmt(m.get(f"model_{threshold_name(t)}"), True) for t in thresholds[:1]]
         rows.append(row)
     if not any(cell != "–" for row in rows for cell in row[1:]):
         return []
     header = ["round", "kept by filter", "fused points", "coverage", "label abs err", "model abs err"]
+    header += ["label bias", "model bias"]
     header += [f"within {t:g}" for t in thresholds] + [f"model within {t:g}" for t in thresholds[:1]]
     intro = (
         "Coverage of the training views and error against ground truth (never used for training); the model "
         "columns are the depths the round's labels were made from, on the same labelled pixels at the label "
-        "size: self-training can only help where the labels beat them."
+        "size (block means of the high-resolution depths): self-training can only help where the labels beat "
+        "them. Bias: the median of depth - truth (below 0, nearer the camera); a bias the labels share with the "
+        "model passes every consistency test."
     )
     return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
 
@@ -147,23 +151,24 @@ def write_pipeline_report(
     within = [threshold_name(t) for t in thresholds]
     fscores = sorted({k.split("/", 2)[2] for k in metrics if k.count("/") == 2 and "/pcd/fscore_" in k})
     lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}"]
-    header = ["stage", "depth abs err", "depth bias", *(f"within {t:g}" for t in thresholds), "test depth abs err"]
+    header = ["stage", "depth abs err", "bias: mean", "median", *(f"within {t:g}" for t in thresholds)]
+    header += ["test depth abs err", "test bias: median"]
     header += ["acc", "comp", "overall", *(f"f-score@{f.split('_', 1)[1]}" for f in fscores or ["fscore_"])]
     header += ["T&T precision", "T&T recall", "T&T f-score"]
     rows = []
     for stage in stages:
         m = {k[len(stage) + 1 :]: v for k, v in metrics.items() if k.startswith(f"{stage}/")}
-        row = [stage, _fmt(m.get("depth/abs_err")), _fmt(m.get("depth/bias"))]
+        row = [stage, _fmt(m.get("depth/abs_err")), _fmt(m.get("depth/bias")), _fmt(m.get("depth/median_bias"))]
         row += [_fmt(m.get(f"depth/{w}"), True) for w in within]
-        row += [_fmt(m.get("test/depth/abs_err"))]
+        row += [_fmt(m.get("test/depth/abs_err")), _fmt(m.get("test/depth/median_bias"))]
         row += [_fmt(m.get(f"pcd/{k}")) for k in ("acc", "comp", "overall")]
         row += [_fmt(m.get(f"pcd/{f}" if fscores else "pcd/fscore"), True) for f in fscores or ["fscore"]]
         row += [_fmt(m.get(f"tnt/{k}"), True) for k in ("precision", "recall", "fscore")]
         rows.append(row)
     if any(cell != "–" for row in rows for cell in row[1:]):  # some stage has a score against ground truth
         lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
-        lines += ["protocol, or Tanks and Temples where the scans have its ground truth). Depth bias: the mean of"]
-        lines += ["depth - truth; below 0, nearer the camera.", "", *_table(header, rows)]
+        lines += ["protocol, or Tanks and Temples where the scans have its ground truth). Bias: the mean and the"]
+        lines += ["median of depth - truth; below 0, nearer the camera.", "", *_table(header, rows)]
     lines += _gt_free_table(metrics, stages)
     lines += _pseudo_table(metrics, rounds, thresholds)
     if len(stages) > 1:

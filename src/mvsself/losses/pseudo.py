@@ -12,35 +12,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mvsself.geometry.resample import downsample_depth
+
 KINDS = ("l1", "smooth_l1")
 
 
-# A block whose depths span more than this share of their mean per pixel of its side straddles a depth
-# edge (a plane seen at 600 mm in 128x96 spans ~0.5 %/pixel at the steepest ground): no label there.
-MAX_BLOCK_SPREAD = 0.01
-
-
 def label_at(label: Tensor, size: tuple[int, int]) -> Tensor:
-    """``label`` ``(B, H, W)`` at ``size`` = (H_l, W_l), 0 = no label.
-
-    Smaller by integer factors (the pyramid's levels): each level pixel gets the mean of the block it
-    covers where the whole block is labelled and spans at most ``MAX_BLOCK_SPREAD`` of its depth per
-    pixel of its side -- the depth at the level pixel's centre. Nearest neighbour there would pick a
-    pixel half a fine pixel off that centre: on the ground of a scene seen from above, a label biased
-    towards the camera at every coarse level. Other sizes: nearest neighbour.
-    """
-    (H, W), (h, w) = label.shape[-2:], tuple(size)
-    if (H, W) == (h, w):
-        return label
-    if H % h or W % w or h > H or w > W:
-        return F.interpolate(label.unsqueeze(1), size=size, mode="nearest-exact").squeeze(1)
-    block = (H // h, W // w)
-    labelled = label.unsqueeze(1) > 0
-    full = -F.max_pool2d(-labelled.to(label.dtype), block) > 0  # every pixel of the block labelled
-    mean = F.avg_pool2d(label.unsqueeze(1), block)
-    spread = F.max_pool2d(label.unsqueeze(1), block) + F.max_pool2d(-label.unsqueeze(1), block)
-    keep = full & (spread <= MAX_BLOCK_SPREAD * max(block) * mean)
-    return torch.where(keep, mean, torch.zeros_like(mean)).squeeze(1)
+    """``label`` ``(B, H, W)`` at ``size`` = (H_l, W_l), 0 = no label: :func:`downsample_depth`, the
+    depth at each level pixel's centre (no label where its block straddles a depth edge)."""
+    return downsample_depth(label, size)
 
 
 class PseudoDepthLoss(nn.Module):

@@ -98,6 +98,9 @@ REFERENCE_REGULARIZER_CHANNELS = (16, 32, 64)
 _FEATURE_CHUNK_PIXELS = 1 << 22  # without autograd, the 2D CNN sees at most this many pixels per call
 
 
+INFERENCE_BATCH_NORM = ("running", "batch")
+
+
 def check_conv_autocast(name: str | None) -> None:
     """``None``, ``"auto"`` or a torch dtype name, else a ``ValueError`` naming the value."""
     if name not in (None, "auto") and not isinstance(getattr(torch, str(name), None), torch.dtype):
@@ -216,10 +219,29 @@ def _conv3d(
     return F.conv3d(x, weight, bias, stride, padding, dilation, conv.groups)
 
 
+class BatchNorm3d(nn.BatchNorm3d):
+    """``nn.BatchNorm3d`` that can normalise by the batch's own statistics in eval mode too.
+
+    ``batch_stats_in_eval=True`` (see :attr:`CVPMVSNet.inference_batch_norm`): outside training the
+    input is normalised by its own per-channel mean and variance, exactly as a training step at that
+    batch size normalises it, and the running statistics are neither used nor updated.
+    """
+
+    batch_stats_in_eval: bool = False
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.training or not self.batch_stats_in_eval:
+            return super().forward(x)
+        return F.batch_norm(x, None, None, self.weight, self.bias, True, 0.0, self.eps)
+
+    def uses_running_stats(self) -> bool:
+        return not self.training and not self.batch_stats_in_eval and self.running_mean is not None
+
+
 def _conv_bn_relu(
-    conv: nn.Conv3d | nn.ConvTranspose3d, bn: nn.BatchNorm3d, x: Tensor, permuted: bool, fold: bool
+    conv: nn.Conv3d | nn.ConvTranspose3d, bn: BatchNorm3d, x: Tensor, permuted: bool, fold: bool
 ) -> Tensor:
-    if not fold or bn.training or bn.running_mean is None:
+    if not fold or not bn.uses_running_stats():
         y = bn(_conv3d(conv, x, conv.weight, conv.bias, permuted))
     else:  # eval: fold the normalisation into the convolution (one pass less over the volume)
         w, b = fold_batchnorm(conv.weight, conv.bias, bn, out_dim=1 if isinstance(conv, nn.ConvTranspose3d) else 0)
@@ -233,7 +255,7 @@ class ConvBnReLU3d(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
         super().__init__()
         self.conv = nn.Conv3d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1, bias=False)
-        self.bn = nn.BatchNorm3d(out_channels)
+        self.bn = BatchNorm3d(out_channels)
 
     def forward(self, x: Tensor, permuted: bool = False, fold: bool = False) -> Tensor:
         return _conv_bn_relu(self.conv, self.bn, x, permuted, fold)
@@ -270,12 +292,12 @@ class CostRegularizer(nn.Module):
         self.conv4a = ConvBnReLU3d(c2, c2)
         self.conv5 = nn.Sequential(
             nn.ConvTranspose3d(c2, c1, kernel_size=3, padding=1, output_padding=0, stride=1, bias=False),
-            nn.BatchNorm3d(c1),
+            BatchNorm3d(c1),
             nn.ReLU(inplace=True),
         )
         self.conv6 = nn.Sequential(
             nn.ConvTranspose3d(c1, c0, kernel_size=3, padding=1, output_padding=1, stride=2, bias=False),
-            nn.BatchNorm3d(c0),
+            BatchNorm3d(c0),
             nn.ReLU(inplace=True),
         )
         self.prob0 = nn.Conv3d(c0, 1, kernel_size=3, stride=1, padding=1)
@@ -476,6 +498,10 @@ class CVPMVSNet(nn.Module):
         conv_autocast: ``None`` or a dtype name (``"bfloat16"``, ``"float16"``) for autocast of the
             convolutions (speed; changes the numerics slightly); ``"auto"``: bfloat16 on CPUs with
             native bfloat16 units (AMX or AVX512-BF16, about 3x faster inference), else off.
+        inference_batch_norm: how the U-Net's batch norms normalise outside training: ``"running"``
+            (PyTorch's eval mode: the running statistics of training, averaged over every level's
+            volumes) or ``"batch"`` (each batch's own statistics, as a training step normalises it,
+            and as the reference's evaluation runs: it never calls ``eval()``).
     """
 
     def __init__(
@@ -492,6 +518,7 @@ class CVPMVSNet(nn.Module):
         pad_mode: str = "replicate",
         fast_kernels: bool = True,
         conv_autocast: str | None = None,
+        inference_batch_norm: str = "batch",
     ) -> None:
         super().__init__()
         if n_levels < 1:
@@ -512,6 +539,21 @@ class CVPMVSNet(nn.Module):
         self.reference_compat = bool(reference_compat)
         self.pad_mode = str(pad_mode)
         self.conv_autocast = conv_autocast
+        self.inference_batch_norm = inference_batch_norm
+
+    @property
+    def inference_batch_norm(self) -> str:
+        """``"running"`` or ``"batch"``: the statistics the batch norms use outside training."""
+        return self._inference_batch_norm
+
+    @inference_batch_norm.setter
+    def inference_batch_norm(self, value: str) -> None:
+        if value not in INFERENCE_BATCH_NORM:
+            raise ValueError(f"inference_batch_norm must be one of {INFERENCE_BATCH_NORM}, got {value!r}")
+        self._inference_batch_norm = value
+        for module in self.modules():
+            if isinstance(module, BatchNorm3d):
+                module.batch_stats_in_eval = value == "batch"
 
     @property
     def fast_kernels(self) -> bool:
@@ -744,5 +786,6 @@ class CVPMVSNet(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"n_levels={self.n_levels}, n_planes={self.n_planes}, n_residual={self.n_residual}, "
-            f"pixel_interval={self.pixel_interval}, reference_compat={self.reference_compat}"
+            f"pixel_interval={self.pixel_interval}, reference_compat={self.reference_compat}, "
+            f"inference_batch_norm={self.inference_batch_norm!r}"
         )

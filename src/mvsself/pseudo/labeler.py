@@ -181,13 +181,11 @@ class PseudoLabeler:
     ) -> dict[str, float]:
         """Coverage (labelled share of pixels) and, against ground truth where it exists, the label error
         and -- on the same labelled pixels -- the error of the depths the labels were made from
-        (``infer_dir``'s, resampled to the label size): self-training can only help where the labels
-        beat the model. Ground truth is never used for training."""
-        labelled = pixels = compared = 0
-        sums = {
-            "label": [0.0, np.zeros(len(self.label_thresholds))],
-            "model": [0.0, np.zeros(len(self.label_thresholds))],
-        }
+        (``infer_dir``'s, block means at the label size): mean absolute error, median signed error
+        (``median_bias``, below 0 nearer the camera) and shares within the thresholds. Self-training can only
+        help where the labels beat the model. Ground truth is never used for training."""
+        labelled = pixels = 0
+        signed: dict[str, list[np.ndarray]] = {"label": [], "model": []}
         for scene in scenes:
             for v in sorted(scene.pairs):
                 label = read_pfm(pseudo_label_path(labels_dir, scene.name, v))
@@ -200,25 +198,19 @@ class PseudoLabeler:
                 both = (label > 0) & (gt > 0)
                 estimates = {"label": label}
                 if infer_dir is not None:
+                    # block means of the HRR depths: none where a block straddles an edge, compared nowhere
                     estimates["model"] = resize_depth(read_pfm(inferred_paths(infer_dir, scene.name, v)[0]), size)
+                    both &= estimates["model"] > 0
                 for name, estimate in estimates.items():
-                    error = np.abs(estimate[both] - gt[both]).astype(np.float64)
-                    sums[name][0] += error.sum()
-                    sums[name][1] += [(error <= t).sum() for t in self.label_thresholds]
-                compared += both.sum()
+                    signed[name].append((estimate[both] - gt[both]).astype(np.float64))
         out = {"coverage": labelled / max(pixels, 1)}
-        if compared:
-            for name, prefix in (("label", ""), ("model", "model_")):
-                if name == "model" and infer_dir is None:
-                    continue
-                abs_sum, within = sums[name]
-                out[f"{prefix}abs_err"] = abs_sum / compared
-                out.update(
-                    {
-                        f"{prefix}{threshold_name(t)}": float(within[i] / compared)
-                        for i, t in enumerate(self.label_thresholds)
-                    }
-                )
+        for name, prefix in (("label", ""), ("model", "model_")):
+            errors = np.concatenate(signed[name]) if signed[name] else np.zeros(0)
+            if not errors.size:
+                continue
+            out[f"{prefix}abs_err"] = float(np.abs(errors).mean())
+            out[f"{prefix}median_bias"] = float(np.median(errors))
+            out.update({f"{prefix}{threshold_name(t)}": float((np.abs(errors) <= t).mean()) for t in self.label_thresholds})
         return out
 
     def _light(self, datamodule: MVSDataModule, scenes: list[Scene]) -> int:

@@ -157,13 +157,15 @@ def _score_my_scans(
 
 def aggregate_scans(results: list[dict], depth_sums: list[dict], thresholds) -> dict[str, float]:
     """The metrics of a model over all test scans from each scan's result and each rank's depth-error sums:
-    ``test/depth/...`` (pooled over views), ``test/<scan>/gt_free/...`` (per scan), and the scores and
+    ``test/depth/...`` (pooled over views), ``test/<scan>/gt_free/...`` and ``test/<scan>/pcd/...`` (per scan),
+    and the scores and
     ``gt_free/...`` measures as means over the scans that have them (counts ``*/n_*`` are not averaged)."""
     metrics: dict[str, float] = {}
     if any(sums["count"] > 0 for sums in depth_sums):
         metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, thresholds).items()})
     for result in results:
         metrics |= {f"test/{result['scene']}/gt_free/{k}": v for k, v in result["gt_free"].items()}
+        metrics |= {f"test/{result['scene']}/{k}": v for k, v in (result["scores"] or {}).items()}
     scores = [result["scores"] for result in results if result["scores"] is not None]
     for key in sorted({k for s in scores for k in s}):
         if not key.startswith(("pcd/n_", "tnt/n_")):

@@ -16,6 +16,7 @@ from mvsself import dist
 from mvsself.callbacks.pseudo_label import WEIGHTS
 from mvsself.io import atomic_write, exclusive_lock
 from mvsself.losses.pseudo import KINDS as PSEUDO_LOSSES
+from mvsself.tasks.control import control
 from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
@@ -36,6 +37,7 @@ TASKS: dict[str, Task] = {
     "eval": evaluate,
     "summary": summary,
     "pipeline": pipeline,
+    "control": control,
 }
 
 

@@ -32,3 +32,8 @@ fast_kernels: true
 # passes vary), while bf16 *inference* is: pseudo-label inference and evaluation use auto
 # (pseudo.callback.labeler.inference.autocast, eval.autocast). auto here trains ~1.8x faster.
 conv_autocast: null
+# How the U-Net's batch norms normalise outside training (pseudo-label inference, evaluation):
+# running (PyTorch's eval mode: running statistics of training, averaged over the 48-plane coarse
+# and the 8-hypothesis residual volumes alike) or batch (each inferred batch's own statistics, as a
+# training step at batch size 1 normalises it, and as the reference's evaluation runs).
+inference_batch_norm: batch

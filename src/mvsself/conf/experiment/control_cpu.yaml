@@ -1,0 +1,29 @@
+# @package _global_
+# The paper's claim against the control that decides it, on the built-in data: from each seed's
+# unsupervised initialisation (150 steps), 120 more unsupervised steps, one pseudo-label round of 120
+# steps, and 120 steps on the ground truth; each model scored on the held-out scan and on six test
+# scans (5-10). One job per seed, then one table:
+#   python run.py -m experiment=control_cpu seed=1,2,3
+#   python run.py task=summary summary.dir=outputs/experiment/control_cpu/<time> \
+#     'summary.metrics=[gap_closed/pcd/overall,gap_closed/depth/abs_err,unsup/pcd/overall,labels/pcd/overall,truth/pcd/overall]'
+defaults:
+  - override /data: synthetic
+  - override /trainer: cpu
+  - override /pseudo: default
+
+task: control
+
+data:
+  # scans are seeded by [generator seed, scan]: scans 1-5 are those of the default data
+  root: ${paths.data_dir}/synthetic_control
+  generator:
+    test_scans: [5, 6, 7, 8, 9, 10]
+
+control:
+  steps: 120
+
+hydra:
+  run:
+    dir: ${paths.root_dir}/outputs/experiment/control_cpu/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.root_dir}/outputs/experiment/control_cpu/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,0 +1,122 @@
+"""task=control: the paper's claim as one experiment, against the control that decides it.
+
+From one unsupervised initialisation, the same number of training steps ``N`` three ways, each with a fresh
+optimiser at the self-training learning rate:
+
+* ``unsup``: ``N`` more steps of the unsupervised loss (more of the same);
+* ``labels``: one pseudo-label round from the initialisation, then ``N`` steps on its labels (the method);
+* ``truth``: ``N`` steps of the same loss on the ground-truth depths (the upper bound).
+
+Every model (the initialisation too) is scored on the held-out views and on every test scan. The gap the
+labels close is ``(unsup - labels) / (unsup - truth)`` of each error (1: as good as the truth; 0: no better
+than more unsupervised steps; negative: worse), in ``gap_closed/<metric>``. Metrics are prefixed by the
+arm (``init/``, ``unsup/``, ``labels/``, ``truth/``). A rerun into the same folder keeps finished arms and
+evaluations. ``ckpt=`` starts every arm from that initialisation instead of training one.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+
+import lightning as L
+from omegaconf import DictConfig, open_dict
+
+from mvsself.models import load_weights
+from mvsself.models.checkpoint import weights_path
+from mvsself.tasks.pipeline import evaluate_stage
+from mvsself.tasks.self_train import self_train
+from mvsself.tasks.stages import build_trainer, prepare_data, save_weights
+from mvsself.tasks.train import build_net, build_system, train_unsup
+
+log = logging.getLogger(__name__)
+
+ARMS = ("unsup", "labels", "truth")
+# errors (lower is better) whose gap the labels close
+GAP_METRICS = ("depth/abs_err", "test/depth/abs_err", "pcd/overall", "pcd/acc", "pcd/comp")
+
+
+def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    checkpoints = run_dir / "checkpoints"
+    steps = int(cfg.control.steps)
+    start = time.perf_counter()
+    if cfg.ckpt:
+        init = Path(cfg.ckpt)
+    else:
+        init = weights_path(checkpoints / "unsup_final.pt")
+        if init.is_file():
+            log.info("control: found the initialisation %s", init)
+        else:
+            train_unsup(cfg, run_dir, {}, evaluate=False)
+    metrics["time/init_s"] = time.perf_counter() - start
+
+    arm_cfg = cfg.copy()
+    with open_dict(arm_cfg):
+        arm_cfg.ckpt = str(init)
+    models = {"init": init} if cfg.control.evaluate_init else {}
+    for arm in ARMS:
+        start = time.perf_counter()
+        models[arm] = _train_arm(arm_cfg, run_dir, arm, steps, metrics)
+        metrics[f"time/{arm}_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    datamodule = prepare_data(cfg, {})
+    gt_cache: dict = {}
+    for name, path in models.items():
+        net = build_net(cfg)
+        load_weights(net, path)
+        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
+        metrics.update({f"{name}/{k}": v for k, v in result.items()})
+    metrics["time/eval_s"] = time.perf_counter() - start
+    metrics.update(gap_closed(metrics))
+    for key in GAP_METRICS:
+        if f"gap_closed/{key}" in metrics:
+            log.info("gap closed by the labels, %s: %.3f", key, metrics[f"gap_closed/{key}"])
+
+
+def gap_closed(metrics: dict) -> dict[str, float]:
+    """``gap_closed/<key>`` = (unsup - labels) / (unsup - truth) for every error in ``GAP_METRICS`` (and per test
+    scan's cloud) that all three arms have; NaN where the truth is no better than more unsupervised steps."""
+    keys = set(GAP_METRICS) | {k.removeprefix("truth/") for k in metrics if k.startswith("truth/test/scan")}
+    out = {}
+    for key in sorted(keys):
+        values = [metrics.get(f"{arm}/{key}") for arm in ARMS]
+        if any(not isinstance(v, int | float) or not math.isfinite(v) for v in values):
+            continue
+        unsup, labels, truth = values
+        out[f"gap_closed/{key}"] = (unsup - labels) / (unsup - truth) if unsup > truth else float("nan")
+    return out
+
+
+def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: dict) -> Path:
+    """The arm's weights, trained for ``steps`` from ``cfg.ckpt`` unless a finished file is there."""
+    path = weights_path(run_dir / "checkpoints" / ("iter1.pt" if arm == "labels" else f"control_{arm}.pt"))
+    if path.is_file():
+        log.info("control, %s: found %s, not retraining", arm, path)
+        return path
+    lr = cfg.pseudo.lr
+    L.seed_everything(cfg.seed, workers=True, verbose=False)  # every arm sees the same order of samples
+    if arm == "labels":
+        arm_cfg = cfg.copy()
+        with open_dict(arm_cfg):
+            arm_cfg.pseudo.rounds = 1
+            arm_cfg.pseudo.batches_per_epoch = steps
+        trained: dict = {}
+        self_train(arm_cfg, run_dir, trained, evaluate=False)
+        metrics.update({k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k})
+        return path
+    arm_cfg = cfg.copy()
+    with open_dict(arm_cfg):
+        if arm == "truth":
+            arm_cfg.data.depth_source.train = "gt"
+    datamodule = prepare_data(arm_cfg, {})
+    system = "unsupervised" if arm == "unsup" else "pseudo_supervised"
+    module = build_system(arm_cfg, system, **({"optimizer": {"lr": lr}} if lr is not None else {}))
+    trainer = build_trainer(
+        arm_cfg, stage=f"control_{arm}", max_steps=steps, max_epochs=-1, limit_val_batches=0, num_sanity_val_steps=0
+    )
+    trainer.fit(module, datamodule=datamodule)
+    save_weights(module.net, path, f"control_{arm}")
+    return path
