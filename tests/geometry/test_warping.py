@@ -283,3 +283,45 @@ def test_warping_a_band_of_rows_with_cropped_intrinsics_equals_the_slice():
     K_band = crop_intrinsics(K, 0, 3)
     torch.testing.assert_close(warp_by_homography(feats, K_band, K, T, planes, 4, W), full_h[:, :, :, 3:7])
     torch.testing.assert_close(warp_by_depth(feats, K_band, K, T, depth[:, :, 3:7]), full_d[:, :, :, 3:7])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_a_precomputed_inverse_gives_the_same_warps_and_spacing_bit_for_bit(dtype):
+    """The network inverts K_ref once a level and passes it down; every result equals computing it inside."""
+    torch.manual_seed(0)
+    H, W = 9, 12
+    K_ref = intrinsics(11.0, H, W, dtype)[None]
+    K_src = torch.stack((intrinsics(10.0, H, W, dtype), intrinsics(12.0, H, W, dtype)))[None]  # (1, 2, 3, 3)
+    T = torch.stack((general_pose(dtype), translation_x(0.4, dtype)))[None]  # (1, 2, 4, 4)
+    K_inv = torch.linalg.inv(K_ref)
+    feats = torch.randn(1, 3, H, W, dtype=dtype)
+    planes = torch.tensor([[2.0, 3.5, 6.0]], dtype=dtype)
+    depth = 2.0 + 3.0 * torch.rand(1, 2, H, W, dtype=dtype)
+    pairs = [
+        (
+            plane_homographies(K_ref, K_src[:, 0], T[:, 0], planes),
+            plane_homographies(K_ref, K_src[:, 0], T[:, 0], planes, K_inv),
+        ),
+        (
+            warp_by_homography(feats, K_ref, K_src[:, 0], T[:, 0], planes),
+            warp_by_homography(feats, K_ref, K_src[:, 0], T[:, 0], planes, K_ref_inv=K_inv),
+        ),
+        (
+            warp_by_depth(feats, K_ref, K_src[:, 1], T[:, 1], depth),
+            warp_by_depth(feats, K_ref, K_src[:, 1], T[:, 1], depth, K_ref_inv=K_inv),
+        ),
+        (
+            project_depth_hypotheses(depth, K_ref, K_src[:, 0], T[:, 0])[0],
+            project_depth_hypotheses(depth, K_ref, K_src[:, 0], T[:, 0], K_ref_inv=K_inv)[0],
+        ),
+        (
+            epipolar_pixel_rate(depth[:, 0], K_ref, K_src, T)[0],
+            epipolar_pixel_rate(depth[:, 0], K_ref, K_src, T, K_inv)[0],
+        ),
+        (
+            pixel_depth_interval(depth[:, 0], K_ref, K_src, T, 1.0, 2.0),
+            pixel_depth_interval(depth[:, 0], K_ref, K_src, T, 1.0, 2.0, K_inv),
+        ),
+    ]
+    for i, (inside, given) in enumerate(pairs):
+        assert torch.equal(inside, given), i

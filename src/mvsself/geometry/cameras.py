@@ -17,13 +17,17 @@
 
 Shapes follow one table: points ``(..., 3)``, pixel coordinates ``(..., 2)`` as (u, v),
 intrinsics ``(..., 3, 3)``, extrinsics ``(..., 4, 4)``. Every function works on any
-device and dtype and keeps its inputs' ones.
+device and keeps its inputs' dtype; those with matrix products compute them in full precision
+inside ``torch.autocast`` or with TF32 allowed, and give float32 for float16 / bfloat16 inputs
+(:mod:`mvsself.geometry.precision`).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor
+
+from mvsself.geometry.precision import full_precision
 
 
 def scale_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:
@@ -45,6 +49,7 @@ def crop_intrinsics(K: Tensor, x0: float, y0: float) -> Tensor:
     return K
 
 
+@full_precision
 def invert_rigid(a_T_b: Tensor) -> Tensor:
     """Inverse of rigid 4x4 transforms ``(..., 4, 4)`` (``b_T_a``), exact for rotations."""
     R = a_T_b[..., :3, :3]
@@ -56,6 +61,7 @@ def invert_rigid(a_T_b: Tensor) -> Tensor:
     return b_T_a
 
 
+@full_precision
 def transform_points(a_T_b: Tensor, points_b: Tensor) -> Tensor:
     """Apply ``(..., 4, 4)`` transforms to points ``(..., N, 3)`` -> ``(..., N, 3)``."""
     R = a_T_b[..., :3, :3]
@@ -63,6 +69,7 @@ def transform_points(a_T_b: Tensor, points_b: Tensor) -> Tensor:
     return points_b @ R.transpose(-1, -2) + t.unsqueeze(-2)
 
 
+@full_precision
 def camera_centers(cam_T_world: Tensor) -> Tensor:
     """Camera centres in world coordinates ``(..., 3)`` from world->camera ``(..., 4, 4)``."""
     R = cam_T_world[..., :3, :3]
@@ -80,6 +87,7 @@ def pixel_grid(height: int, width: int, *, like: Tensor) -> Tensor:
     return torch.stack((u, v), dim=-1)
 
 
+@full_precision
 def unproject(depth: Tensor, K: Tensor) -> Tensor:
     """Back-project depth maps ``(..., H, W)`` with ``K`` ``(..., 3, 3)`` to camera-frame points ``(..., H, W, 3)``."""
     height, width = depth.shape[-2:]
@@ -89,6 +97,7 @@ def unproject(depth: Tensor, K: Tensor) -> Tensor:
     return rays * depth.unsqueeze(-1)
 
 
+@full_precision
 def project(points_cam: Tensor, K: Tensor, eps: float = 1e-8) -> tuple[Tensor, Tensor]:
     """Project camera-frame points ``(..., N, 3)`` with ``K`` ``(..., 3, 3)``.
 

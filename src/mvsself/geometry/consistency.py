@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mvsself.geometry.cameras import pixel_to_grid, project, transform_points, unproject
+from mvsself.geometry.precision import full_precision
 from mvsself.geometry.warping import relative_pose
 
 
@@ -32,6 +33,7 @@ class Reprojection(NamedTuple):
     uv_ref: Tensor  # (N, H, W, 2) where the source's point at x_j projects back in the reference
 
 
+@full_precision
 def reproject(
     depth_ref: Tensor, K_ref: Tensor, ref_T_world: Tensor, depth_src: Tensor, K_src: Tensor, src_T_world: Tensor
 ) -> Reprojection:

@@ -15,6 +15,9 @@
 Conventions as in :mod:`mvsself.geometry.cameras` (world->camera extrinsics, z-depth, integer
 pixel centres). ``K_ref`` ``(B, 3, 3)``, ``K_src`` ``(B, N, 3, 3)``, ``src_T_ref``
 ``(B, N, 4, 4)`` (reference camera -> source camera), depth ``(B, H, W)`` in scene units.
+``K_ref_inv``: ``torch.linalg.inv(K_ref)`` when the caller has it (the same result, bit for bit),
+else ``None``. Spacings are computed in full float32 / float64 whatever autocast or TF32 settings
+are in force (:mod:`mvsself.geometry.precision`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import torch
 from torch import Tensor
 
 from mvsself.geometry.cameras import pixel_grid
+from mvsself.geometry.precision import full_precision
 
 __all__ = [
     "epipolar_pixel_rate",
@@ -67,28 +71,34 @@ def residual_hypotheses(depth: Tensor, interval: Tensor, n: int, centred: bool =
     return depth.unsqueeze(1) + k * interval.unsqueeze(1)
 
 
-def _source_rays(depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor) -> tuple[Tensor, Tensor]:
+def _source_rays(
+    depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, K_ref_inv: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """``a`` ``(B, N, H, W, 3)`` and ``b`` ``(B, N, 1, 1, 3)`` with ``q = a d + b`` the homogeneous source pixel."""
     B, H, W = depth.shape
     uv = pixel_grid(H, W, like=depth)
     uv1 = torch.cat((uv, torch.ones_like(uv[..., :1])), dim=-1).reshape(-1, 3)  # (HW, 3)
     R = src_T_ref[..., :3, :3]
     t = src_T_ref[..., :3, 3:]
-    A = K_src @ R @ torch.linalg.inv(K_ref).unsqueeze(1)  # (B, N, 3, 3)
+    K_ref_inv = torch.linalg.inv(K_ref) if K_ref_inv is None else K_ref_inv
+    A = K_src @ R @ K_ref_inv.unsqueeze(1)  # (B, N, 3, 3)
     N = A.shape[1]
     a = (uv1 @ A.transpose(-1, -2)).reshape(B, N, H, W, 3)
     b = (K_src @ t).reshape(B, N, 1, 1, 3)
     return a, b
 
 
-def epipolar_pixel_rate(depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor) -> tuple[Tensor, Tensor]:
+@full_precision
+def epipolar_pixel_rate(
+    depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, K_ref_inv: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """How fast each reference pixel's projection moves in each source view as its depth changes.
 
     Returns ``rate`` ``(B, N, H, W)`` = ``|d u_src / d depth|`` in pixels per scene unit, at the
     given ``depth`` ``(B, H, W)``, and the source z-depth ``(B, N, H, W)`` of the point (the rate
     is meaningless where it is <= 0).
     """
-    a, b = _source_rays(depth, K_ref, K_src, src_T_ref)
+    a, b = _source_rays(depth, K_ref, K_src, src_T_ref, K_ref_inv)
     q = a * depth[:, None, :, :, None] + b  # (B, N, H, W, 3)
     z = q[..., 2]
     z_safe = torch.where(z.abs() > 0, z, torch.ones_like(z))
@@ -97,6 +107,7 @@ def epipolar_pixel_rate(depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: 
     return torch.linalg.vector_norm(duv, dim=-1), z
 
 
+@full_precision
 def pixel_depth_interval(
     depth: Tensor,
     K_ref: Tensor,
@@ -104,6 +115,7 @@ def pixel_depth_interval(
     src_T_ref: Tensor,
     pixel_interval: float = 1.0,
     max_interval: Tensor | float | None = None,
+    K_ref_inv: Tensor | None = None,
 ) -> Tensor:
     """Per-pixel depth spacing ``(B, H, W)`` for hypotheses ``pixel_interval`` pixels apart in the sources.
 
@@ -114,7 +126,7 @@ def pixel_depth_interval(
     step). Where no source sees the point (or all baselines vanish) the spacing is capped by
     ``max_interval`` (broadcastable to ``(B, H, W)``), else it is the largest finite value.
     """
-    rate, z = epipolar_pixel_rate(depth, K_ref, K_src, src_T_ref)
+    rate, z = epipolar_pixel_rate(depth, K_ref, K_src, src_T_ref, K_ref_inv)
     valid = (z > 0).to(rate.dtype)
     mean_rate = (rate * valid).sum(1) / valid.sum(1).clamp_min(1.0)
     interval = pixel_interval / mean_rate.clamp_min(torch.finfo(rate.dtype).tiny)
@@ -124,6 +136,7 @@ def pixel_depth_interval(
     return interval
 
 
+@full_precision
 def reference_depth_interval(
     depth: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, pixel_interval: float = 1.0
 ) -> Tensor:

@@ -23,8 +23,15 @@ depths.
 
 Shapes: ``K`` ``(B, 3, 3)``, ``src_T_ref`` ``(B, 4, 4)`` (maps reference-camera points to the
 source camera), depths ``(B, D)`` (planes) or ``(B, D, H, W)`` (per pixel), pixel coordinates
-``(..., 2)`` as (u, v). Units: pixels and scene units (mm on DTU). Nothing here picks a device
-or a dtype; everything follows the inputs.
+``(..., 2)`` as (u, v). Units: pixels and scene units (mm on DTU). Nothing here picks a device;
+coordinates are computed in full float32 or float64 even inside ``torch.autocast`` or with TF32
+matmuls allowed (:mod:`mvsself.geometry.precision`): float32 / float64 inputs keep their dtype,
+float16 / bfloat16 ones give float32.
+
+``K_ref_inv``: the functions that need ``inv(K_ref)`` take it precomputed (a warp of every source
+and hypothesis piece of a cost volume would otherwise invert the same matrices hundreds of times,
+each a host sync on CUDA); ``None`` computes it. Passing ``torch.linalg.inv(K_ref)`` gives the
+same result, bit for bit.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mvsself.geometry.cameras import invert_rigid, pixel_grid, pixel_to_grid
+from mvsself.geometry.precision import full_precision
 
 __all__ = [
     "apply_homographies",
@@ -47,6 +55,7 @@ __all__ = [
 ]
 
 
+@full_precision
 def relative_pose(ref_T_world: Tensor, src_T_world: Tensor) -> Tensor:
     """``src_T_ref = src_T_world @ inv(ref_T_world)``: reference-camera points to source camera.
 
@@ -56,7 +65,10 @@ def relative_pose(ref_T_world: Tensor, src_T_world: Tensor) -> Tensor:
     return src_T_world @ invert_rigid(ref_T_world)
 
 
-def plane_homographies(K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, depths: Tensor) -> Tensor:
+@full_precision
+def plane_homographies(
+    K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, depths: Tensor, K_ref_inv: Tensor | None = None
+) -> Tensor:
     """Homographies ``(B, D, 3, 3)`` mapping reference pixels to source pixels via the planes ``z = d``.
 
     Args:
@@ -64,6 +76,7 @@ def plane_homographies(K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, depths: 
         K_src: ``(B, 3, 3)`` source intrinsics (for the source image size).
         src_T_ref: ``(B, 4, 4)`` rigid transform from the reference to the source camera.
         depths: ``(B, D)`` plane depths (z in the reference camera, scene units, > 0).
+        K_ref_inv: ``torch.linalg.inv(K_ref)``, or ``None`` to compute it.
 
     Returns:
         ``H`` ``(B, D, 3, 3)`` with ``x_src ~ H[:, d] @ x_ref`` for homogeneous pixels.
@@ -74,9 +87,11 @@ def plane_homographies(K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, depths: 
     n[..., 0, 2] = 1.0
     tn = (t @ n).unsqueeze(1)  # (B, 1, 3, 3)
     M = R.unsqueeze(1) + tn / depths[..., None, None]  # (B, D, 3, 3)
-    return K_src.unsqueeze(1) @ M @ torch.linalg.inv(K_ref).unsqueeze(1)
+    K_ref_inv = torch.linalg.inv(K_ref) if K_ref_inv is None else K_ref_inv
+    return K_src.unsqueeze(1) @ M @ K_ref_inv.unsqueeze(1)
 
 
+@full_precision
 def apply_homographies(H: Tensor, height: int, width: int, eps: float = 1e-8) -> Tensor:
     """Source pixel coordinates ``(B, D, height, width, 2)`` of every reference pixel under ``H`` ``(B, D, 3, 3)``.
 
@@ -90,8 +105,14 @@ def apply_homographies(H: Tensor, height: int, width: int, eps: float = 1e-8) ->
     return uv_src.reshape(*H.shape[:2], height, width, 2)
 
 
+@full_precision
 def project_depth_hypotheses(
-    depths: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor, eps: float = 1e-8
+    depths: Tensor,
+    K_ref: Tensor,
+    K_src: Tensor,
+    src_T_ref: Tensor,
+    eps: float = 1e-8,
+    K_ref_inv: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Project every reference pixel at every depth hypothesis into the source view.
 
@@ -99,6 +120,7 @@ def project_depth_hypotheses(
         depths: ``(B, D, H, W)`` z-depths in the reference camera (scene units), one per
             reference pixel and hypothesis (for planes use :func:`plane_homographies`).
         K_ref: ``(B, 3, 3)``; K_src: ``(B, 3, 3)``; src_T_ref: ``(B, 4, 4)``.
+        K_ref_inv: ``torch.linalg.inv(K_ref)``, or ``None`` to compute it.
 
     Returns:
         ``uv`` ``(B, D, H, W, 2)`` source pixel coordinates and ``z`` ``(B, D, H, W)`` source
@@ -110,7 +132,7 @@ def project_depth_hypotheses(
     t = src_T_ref[..., :3, 3]  # (B, 3)
     uv = pixel_grid(H, W, like=depths).reshape(-1, 2)
     uv1 = torch.cat((uv, torch.ones_like(uv[:, :1])), dim=-1)  # (HW, 3)
-    A = K_src @ R @ torch.linalg.inv(K_ref)  # (B, 3, 3)
+    A = K_src @ R @ (torch.linalg.inv(K_ref) if K_ref_inv is None else K_ref_inv)  # (B, 3, 3)
     a = (uv1 @ A.transpose(-1, -2)).reshape(B, 1, H, W, 3)  # rotated rays, per pixel
     b = (K_src @ t.unsqueeze(-1)).reshape(B, 1, 1, 1, 3)
     q = a * depths.unsqueeze(-1) + b  # (B, D, H, W, 3)
@@ -154,6 +176,7 @@ def warp_by_homography(
     height: int | None = None,
     width: int | None = None,
     reference_convention: bool = False,
+    K_ref_inv: Tensor | None = None,
 ) -> Tensor:
     """Warp source ``features`` ``(B, C, Hs, Ws)`` onto the reference planes ``depths`` ``(B, D)``.
 
@@ -163,7 +186,7 @@ def warp_by_homography(
     """
     height = features.shape[-2] if height is None else height
     width = features.shape[-1] if width is None else width
-    H = plane_homographies(K_ref, K_src, src_T_ref, depths)
+    H = plane_homographies(K_ref, K_src, src_T_ref, depths, K_ref_inv)
     uv = apply_homographies(H, height, width)
     return sample_source(features, uv, reference_convention=reference_convention)
 
@@ -175,11 +198,12 @@ def warp_by_depth(
     src_T_ref: Tensor,
     depths: Tensor,
     reference_convention: bool = False,
+    K_ref_inv: Tensor | None = None,
 ) -> Tensor:
     """Warp source ``features`` ``(B, C, Hs, Ws)`` with per-pixel depth hypotheses ``(B, D, H, W)``.
 
     Returns ``(B, C, D, H, W)``: entry ``[:, :, d, i, j]`` is the source feature at the projection
     of reference pixel ``(i, j)`` at depth ``depths[:, d, i, j]``.
     """
-    uv, _ = project_depth_hypotheses(depths, K_ref, K_src, src_T_ref)
+    uv, _ = project_depth_hypotheses(depths, K_ref, K_src, src_T_ref, K_ref_inv=K_ref_inv)
     return sample_source(features, uv, reference_convention=reference_convention)
