@@ -235,6 +235,46 @@ def test_inference_path_equals_the_autograd_path(batch_factory):
     torch.testing.assert_close(lean.confidence, full.confidence, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("compat", [False, True])
+@pytest.mark.parametrize("grad", [True, False])
+def test_the_reference_inverse_is_computed_once_a_level_not_once_a_warp(batch_factory, monkeypatch, compat, grad):
+    """Hundreds of warps a view at 1600x1200 each inverted K_ref (a host sync on CUDA); now one inverse a level
+    (and, without autograd, one a row band that the pieces start at), with the same depths bit for bit."""
+    import mvsself.models.cvp_mvsnet as cvp
+
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8, reference_compat=compat)
+    batch = batch_factory(B=2, H=48, W=64)
+    calls = []
+    inverse = torch.linalg.inv
+
+    def counted(A):
+        calls.append(A.dtype)
+        return inverse(A)
+
+    def small_pieces(*args, **kwargs):  # 3 row bands at level 0: rows 0, 16 and 32
+        return pieces(*args, **{**kwargs, "piece_bytes": 2 * 16 * 64 * 4 * 16})
+
+    with torch.set_grad_enabled(grad):
+        plain = run(model, batch, n_levels=2)
+        pieces = cvp.variance_cost_pieces
+        monkeypatch.setattr(cvp, "variance_cost_pieces", small_pieces)
+        monkeypatch.setattr(torch.linalg, "inv", counted)
+        counted_run = run(model, batch, n_levels=2)
+    compat_spacing = [torch.float64] if compat else []  # reference_depth_interval's own, in float64
+    bands = [torch.float32] * 2 if not grad else []  # level 0's rows 16: and 32:
+    assert sorted(calls, key=str) == sorted([torch.float32] * 2 + bands + compat_spacing, key=str)
+    if grad:
+        assert all(torch.equal(a, b) for a, b in zip(plain.depths, counted_run.depths, strict=True))
+
+
+def test_cost_volume_pieces_are_small_on_cpu_and_large_elsewhere():
+    from mvsself.models.cvp_mvsnet import cost_piece_bytes
+
+    assert cost_piece_bytes(torch.device("cpu")) == 16 << 20
+    assert cost_piece_bytes(torch.device("cuda", 1)) == cost_piece_bytes("cuda") == 256 << 20
+
+
 def test_photometric_confidence_known_values():
     D = 8
     one_hot = F.one_hot(torch.tensor([[[0, 5]]]), D).permute(0, 3, 1, 2).float()  # (1, D, 1, 2)

@@ -31,11 +31,17 @@ def inside_image(uv: Tensor, z: Tensor, height: int, width: int) -> Tensor:
 
 
 def intensity_volume(
-    src_image: Tensor, hypotheses: Tensor, K_ref: Tensor, K_src: Tensor, src_T_ref: Tensor
+    src_image: Tensor,
+    hypotheses: Tensor,
+    K_ref: Tensor,
+    K_src: Tensor,
+    src_T_ref: Tensor,
+    K_ref_inv: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """``B`` ``(B, 3, D, H, W)``: the source image seen by each reference pixel at each hypothesis
-    ``(B, D, H, W)``, and whether that sample lies on the source image ``(B, D, H, W)``."""
-    uv, z = project_depth_hypotheses(hypotheses, K_ref, K_src, src_T_ref)
+    ``(B, D, H, W)``, and whether that sample lies on the source image ``(B, D, H, W)``. ``K_ref_inv``:
+    ``inv(K_ref)`` if the caller has it."""
+    uv, z = project_depth_hypotheses(hypotheses, K_ref, K_src, src_T_ref, K_ref_inv=K_ref_inv)
     return sample_source(src_image, uv), inside_image(uv, z, *src_image.shape[-2:])
 
 
@@ -61,9 +67,10 @@ def synthesize(
         ``(B, V-1, 3, H, W)`` synthesised images and ``(B, V-1, H, W)`` bool validity.
     """
     synthesized, valid = [], []
+    K_ref, K_ref_inv = intrinsics[:, 0], torch.linalg.inv(intrinsics[:, 0])  # once for all the sources
     for i in range(1, images.shape[1]):
         src_T_ref = relative_pose(extrinsics[:, 0], extrinsics[:, i])
-        volume, inside = intensity_volume(images[:, i], hypotheses, intrinsics[:, 0], intrinsics[:, i], src_T_ref)
+        volume, inside = intensity_volume(images[:, i], hypotheses, K_ref, intrinsics[:, i], src_T_ref, K_ref_inv)
         if prob is None:
             synthesized.append(volume[:, :, 0])
             valid.append(inside[:, 0])

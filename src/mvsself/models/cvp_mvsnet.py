@@ -57,7 +57,10 @@ is accumulated in place one source at a time (never a stacked ``(B, V, C, D, H, 
 level's features are computed when that level is processed; without autograd (or with
 ``keep_volumes=False``) every level's volumes are dropped once it is done and the 2D CNN runs in
 chunks of views. ``conv_autocast`` (e.g. ``"bfloat16"``, off by default) runs the convolutions under
-``torch.autocast``; geometry, variance, softmax and regression stay in the input dtype.
+``torch.autocast``; geometry, variance, softmax and regression stay in the input dtype (the geometry in full
+float32 even under an enclosing autocast, :mod:`mvsself.geometry.precision`). On CUDA the layouts stay
+channels-last (cuDNN's tensor-core kernels for bf16 / fp16 are channels-last ones; not measured here), the
+permuted-axes fix is CPU-only, and the cost volume is built in larger pieces (:func:`cost_piece_bytes`).
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ __all__ = [
     "ConvBnReLU3d",
     "CostRegularizer",
     "FeatureNet",
+    "cost_piece_bytes",
     "expected_depth",
     "level_intrinsics",
     "photometric_confidence",
@@ -363,6 +367,19 @@ def variance_cost(
     return torch.addcmul(squares, total, total, value=-1.0, out=out)
 
 
+# The pieces of a cost volume built without autograd (variance_cost_pieces): on CPU 16 MiB, so that glibc
+# recycles their memory instead of mapping fresh zeroed pages for every large temporary (which costs as much
+# as the warping itself); on a GPU 256 MiB, a few large kernels a source (a 1600x1200 level's 8 hypotheses
+# of 16 channels, 0.98 GB a source, in 4 pieces instead of 64) for at most 256 MiB of scratch memory.
+COST_PIECE_BYTES = {"cpu": 16 << 20}
+COST_PIECE_BYTES_ELSEWHERE = 256 << 20
+
+
+def cost_piece_bytes(device: torch.device) -> int:
+    """The largest piece :func:`variance_cost_pieces` builds at once on ``device`` (bytes)."""
+    return COST_PIECE_BYTES.get(torch.device(device).type, COST_PIECE_BYTES_ELSEWHERE)
+
+
 def variance_cost_pieces(
     ref: Tensor,
     n_sources: int,
@@ -371,14 +388,13 @@ def variance_cost_pieces(
     *,
     reference_compat: bool = False,
     memory_format: torch.memory_format = torch.contiguous_format,
-    piece_bytes: int = 16 << 20,
+    piece_bytes: int | None = None,
 ) -> Tensor:
-    """:func:`variance_cost` without autograd, from warps of small pieces of the volume.
+    """:func:`variance_cost` without autograd, from warps of pieces of the volume.
 
     ``warp_piece(i, d0, d1, r0, r1)`` returns source ``i``'s (1-based) warped features for
     hypotheses ``d0:d1`` and reference rows ``r0:r1``, ``(B, C, d1 - d0, r1 - r0, W)``. Pieces are
-    at most ``piece_bytes`` (glibc then recycles their memory instead of mapping fresh zeroed pages
-    for every large temporary, which costs as much as the warping itself on CPU). ``ref`` is
+    at most ``piece_bytes`` (default: :func:`cost_piece_bytes` of ``ref``'s device). ``ref`` is
     ``(B, C, 1, H, W)``.
     """
     B, C, _, H, W = ref.shape
@@ -386,6 +402,7 @@ def variance_cost_pieces(
     ref_sq = ref * ref
     total = (ref_sq if reference_compat else ref).expand(shape).contiguous()
     squares = ref_sq.expand(shape).contiguous()
+    piece_bytes = cost_piece_bytes(ref.device) if piece_bytes is None else piece_bytes
     row_bytes = B * C * W * ref.element_size()
     if row_bytes * H <= piece_bytes:  # whole planes, several at a time
         k = piece_bytes // (row_bytes * H)
@@ -548,13 +565,16 @@ class CVPMVSNet(nn.Module):
                 feats.extend(self.featurePyramid(chunk).to(dtype).split(B, dim=0))
         return feats
 
-    def _cost_volume(self, feats: list[Tensor], K: Tensor, src_T_ref: Tensor, hypo: Tensor, planes: bool) -> Tensor:
+    def _cost_volume(
+        self, feats: list[Tensor], K: Tensor, K_ref_inv: Tensor, src_T_ref: Tensor, hypo: Tensor, planes: bool
+    ) -> Tensor:
         """Variance cost ``(B, C, D, h, w)`` of one level.
 
-        ``feats``: the ``V`` views' features ``(B, C, h, w)``; ``K`` ``(B, V, 3, 3)`` for this level;
-        ``hypo``: plane depths ``(B, D)`` (``planes=True``, homography warps) or per-pixel depths
-        ``(B, D, h, w)`` (projection warps), without gradient. Without autograd the volume is
-        built from small pieces (see :func:`variance_cost_pieces`).
+        ``feats``: the ``V`` views' features ``(B, C, h, w)``; ``K`` ``(B, V, 3, 3)`` for this level and
+        ``K_ref_inv`` the inverse of its reference view's; ``hypo``: plane depths ``(B, D)`` (``planes=True``,
+        homography warps) or per-pixel depths ``(B, D, h, w)`` (projection warps), without gradient. Without
+        autograd the volume is built from pieces (see :func:`variance_cost_pieces`); the reference camera of
+        the rows a piece starts at, and its inverse, are computed once for all sources and hypotheses.
         """
         compat = self.reference_compat
         fmt = torch.channels_last_3d if self.fast_kernels else torch.contiguous_format
@@ -562,14 +582,19 @@ class CVPMVSNet(nn.Module):
         # The warped volumes come out of grid_sample as contiguous NCDHW: match that layout.
         ref = feats[0].contiguous().unsqueeze(2)
 
+        ref_cameras = {0: (K[:, 0], K_ref_inv)}  # first row -> (K, inverse) of the reference's rows from there
+
         def warp(i: int, d0: int = 0, d1: int | None = None, r0: int = 0, r1: int | None = None) -> Tensor:
-            K_ref = crop_intrinsics(K[:, 0], 0, r0) if r0 else K[:, 0]  # rows r0: of the reference
+            if r0 not in ref_cameras:
+                K_rows = crop_intrinsics(K[:, 0], 0, r0)  # rows r0: of the reference
+                ref_cameras[r0] = (K_rows, torch.linalg.inv(K_rows))
+            K_ref, K_inv = ref_cameras[r0]
             if planes:
                 rows = (h if r1 is None else r1) - r0
                 return warp_by_homography(
-                    feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1], rows, w, compat
+                    feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1], rows, w, compat, K_inv
                 )
-            return warp_by_depth(feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1, r0:r1], compat)
+            return warp_by_depth(feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1, r0:r1], compat, K_inv)
 
         if torch.is_grad_enabled():
             warped = (warp(i) for i in range(1, len(feats)))
@@ -640,12 +665,13 @@ class CVPMVSNet(nn.Module):
         depth = prob = None
         for level in range(L - 1, -1, -1):  # coarsest first
             K = Ks[level]
+            K_ref_inv = torch.linalg.inv(K[:, 0])  # once a level: every warp and the hypotheses' spacing use it
             feats = self._features(pyramid[level]) if features is None else list(features[level])
             h, w = feats[0].shape[-2:]
             if level == L - 1:
-                hypo, cost = self._coarse_level(feats, K, src_T_ref, depth_min, depth_max)
+                hypo, cost = self._coarse_level(feats, K, K_ref_inv, src_T_ref, depth_min, depth_max)
             else:
-                hypo, cost = self._residual_level(feats, K, src_T_ref, depth, depth_min, depth_max)
+                hypo, cost = self._residual_level(feats, K, K_ref_inv, src_T_ref, depth, depth_min, depth_max)
             del feats
             logits = self._regularize(cost)
             del cost
@@ -702,7 +728,13 @@ class CVPMVSNet(nn.Module):
         return pyramid
 
     def _coarse_level(
-        self, feats: list[Tensor], K: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
+        self,
+        feats: list[Tensor],
+        K: Tensor,
+        K_ref_inv: Tensor,
+        src_T_ref: Tensor,
+        depth_min: Tensor,
+        depth_max: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """The coarsest level's hypotheses ``(B, D, 1, 1)``: ``n_planes`` fronto-parallel planes across each
         sample's depth range; and their cost volume."""
@@ -710,12 +742,13 @@ class CVPMVSNet(nn.Module):
             B = depth_min.shape[0]
             depth_min, depth_max = depth_min[:1].expand(B), depth_max[:1].expand(B)
         planes = plane_sweep_depths(depth_min, depth_max, self.n_planes).detach()  # (B, D)
-        return planes[:, :, None, None], self._cost_volume(feats, K, src_T_ref, planes, planes=True)
+        return planes[:, :, None, None], self._cost_volume(feats, K, K_ref_inv, src_T_ref, planes, planes=True)
 
     def _residual_level(
         self,
         feats: list[Tensor],
         K: Tensor,
+        K_ref_inv: Tensor,
         src_T_ref: Tensor,
         coarser_depth: Tensor,
         depth_min: Tensor,
@@ -726,12 +759,12 @@ class CVPMVSNet(nn.Module):
         sources; and their cost volume."""
         depth_up = self._upsample(coarser_depth)
         with torch.no_grad():
-            delta = self._residual_interval(depth_up.detach(), K, src_T_ref, depth_min, depth_max)
+            delta = self._residual_interval(depth_up.detach(), K, K_ref_inv, src_T_ref, depth_min, depth_max)
         hypo = residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)
-        return hypo, self._cost_volume(feats, K, src_T_ref, hypo.detach(), planes=False)
+        return hypo, self._cost_volume(feats, K, K_ref_inv, src_T_ref, hypo.detach(), planes=False)
 
     def _residual_interval(
-        self, depth: Tensor, K: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
+        self, depth: Tensor, K: Tensor, K_ref_inv: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
     ) -> Tensor:
         """The spacing of the residual hypotheses: per pixel over all sources, capped at the depth range over
         ``n_residual``; with ``reference_compat`` the reference's one value per sample (its first source)."""
@@ -739,7 +772,7 @@ class CVPMVSNet(nn.Module):
         if self.reference_compat:
             return reference_depth_interval(depth, K[:, 0], K[:, 1], src_T_ref[:, 0], self.pixel_interval).view(B, 1, 1)
         cap = ((depth_max - depth_min) / self.n_residual).view(B, 1, 1)
-        return pixel_depth_interval(depth, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap)
+        return pixel_depth_interval(depth, K[:, 0], K[:, 1:], src_T_ref, self.pixel_interval, cap, K_ref_inv)
 
     def extra_repr(self) -> str:
         return (
