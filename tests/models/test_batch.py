@@ -19,8 +19,11 @@ def test_inference_mode_sets_and_restores_mode_and_autocast():
         pass
 
 
-def test_auto_autocast_is_bf16_only_on_cpus_with_native_units():
-    assert native_bf16_autocast(torch.device("cuda")) is None
+def test_auto_autocast_is_bf16_only_on_cpus_with_native_units_and_gpus_that_support_it(monkeypatch):
+    for supported, expected_gpu in ((True, "bfloat16"), (False, None)):
+        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda supported=supported: supported)
+        assert native_bf16_autocast(torch.device("cuda", 0)) == expected_gpu
+    assert native_bf16_autocast(torch.device("mps")) is None
     expected = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
     assert native_bf16_autocast(torch.device("cpu")) == ("bfloat16" if expected else None)
     CVPMVSNet(conv_autocast="auto")  # accepted

@@ -109,7 +109,14 @@ def check_conv_autocast(name: str | None) -> None:
 
 
 def native_bf16_autocast(device: torch.device) -> str | None:
-    """``"bfloat16"`` where the CPU computes it natively (AMX / AVX512-BF16), else ``None`` (emulated bf16 is slow)."""
+    """What ``conv_autocast="auto"`` picks: ``"bfloat16"`` where ``device`` computes it natively, else ``None``.
+
+    CPUs with AMX or AVX512-BF16 (emulated bf16 is slow); CUDA GPUs for which
+    ``torch.cuda.is_bf16_supported()`` (Ampere and later: bf16 needs no gradient scaling, unlike float16).
+    Other devices: ``None``.
+    """
+    if device.type == "cuda":
+        return "bfloat16" if torch.cuda.is_bf16_supported() else None
     if device.type != "cpu":
         return None
     native = (
@@ -492,7 +499,10 @@ class CVPMVSNet(nn.Module):
             NCHW modules like the reference.
         conv_autocast: ``None`` or a dtype name (``"bfloat16"``, ``"float16"``) for autocast of the
             convolutions (speed; changes the numerics slightly); ``"auto"``: bfloat16 on CPUs with
-            native bfloat16 units (AMX or AVX512-BF16, about 3x faster inference), else off.
+            native bfloat16 units (AMX or AVX512-BF16, about 3x faster inference) and on CUDA GPUs
+            that support it (:func:`native_bf16_autocast`), else off. ``"float16"`` is for inference:
+            training with it needs a gradient scaler, which only ``trainer.precision=16-mixed`` has
+            (the tasks refuse it otherwise).
     """
 
     def __init__(

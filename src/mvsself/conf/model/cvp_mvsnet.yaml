@@ -27,7 +27,8 @@ pad_mode: replicate
 # Speed-only execution choices (channels-last, CPU layout fix, folded batch norm in eval).
 fast_kernels: true
 # Autocast the convolutions while training: null (fp32), a dtype name (bfloat16), or auto
-# (bfloat16 on CPUs with native bf16 units, AMX / AVX512-BF16, fp32 elsewhere). fp32 by default
+# (bfloat16 on CPUs with native bf16 units, AMX / AVX512-BF16, and on CUDA GPUs with bf16, Ampere and
+# later; fp32 elsewhere). float16 trains only with trainer.precision=16-mixed (its gradient scaler). fp32 by default
 # because bf16 *training* is not bit-reproducible run to run on such CPUs (its first backward
 # passes vary), while bf16 *inference* is: pseudo-label inference and evaluation use auto
 # (pseudo.callback.labeler.inference.autocast, eval.autocast). auto here trains ~1.8x faster.
