@@ -59,10 +59,14 @@ class MVSModule(L.LightningModule):
         return forward_batch(self.net, batch, n_levels)
 
     def training_loss(self, terms: dict[str, Tensor], batch: dict) -> Tensor | None:
-        """The loss to optimise (:meth:`checked_total`), with the terms logged."""
+        """The loss to optimise (:meth:`checked_total`), with the terms logged.
+
+        One host sync a step, in :meth:`checked_total` (skipping a batch, or naming it, must be decided
+        before the optimiser steps); the loss it hands back is ``terms["total"]`` exactly when that is finite.
+        """
         total = self.checked_total(terms, batch)
         batch_size = batch["images"].shape[0]
-        if torch.isfinite(terms["total"]):
+        if total is terms["total"]:
             self.log_terms("train", terms, batch_size)
         elif total is not None:  # skipped under DDP: logged with no weight, so every rank syncs the same keys
             self.log_terms("train", {k: torch.zeros_like(v) for k, v in terms.items()}, 0, on_step=False)
@@ -89,7 +93,7 @@ class MVSModule(L.LightningModule):
         one process; under DDP, where every rank must back-propagate in step, a zero loss on every parameter
         (this rank adds zero gradients to the average, and the optimiser still steps)."""
         total = terms["total"]
-        if torch.isfinite(total):
+        if bool(torch.isfinite(total)):  # the step's one host sync
             return total
         where = f"step {self.global_step}, scene {batch['scene']}, views {batch['view_ids'].tolist()}"
         if self.on_nonfinite == "raise":
