@@ -16,6 +16,7 @@ from omegaconf import DictConfig
 
 from mvsself.io.errors import MVSFormatError
 from mvsself.tasks import run_task
+from mvsself.tasks.devices import check_launch
 from mvsself.tasks.runner import objective
 
 # A file the user gave that is missing or not what it should be: its message names the file and says what is
@@ -25,6 +26,7 @@ INPUT_ERRORS = (MVSFormatError, FileNotFoundError)
 
 @hydra.main(version_base="1.3", config_path="pkg://mvsself.conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
+    check_launch(cfg, HydraConfig.get())  # before the sweep's jobs: a launch that cannot work ends the sweep
     try:
         metrics = run_task(cfg)
     except Exception as error:

@@ -72,3 +72,21 @@ def test_under_bf16_mixed_autocast_only_the_convolutions_run_in_bf16(tiny_synthe
     (loss_a, grads_a), (loss_b, grads_b) = results
     assert loss_b.dtype == torch.float32 and torch.equal(loss_a, loss_b)
     assert all(torch.equal(a, b) for a, b in zip(grads_a, grads_b, strict=True))
+
+
+def test_a_training_step_runs_with_deterministic_algorithms_on_cpu(tiny_synthetic):
+    """What trainer.deterministic=true sets on CPU: no op of the step (best-k selection included) refuses."""
+    root, _ = tiny_synthetic
+    torch.manual_seed(0)
+    module = UnsupervisedMVSModule(
+        CVPMVSNet(n_levels=2, n_planes=8),
+        SynthesisLoss(WEIGHTS, best_k=1),
+        optimizer=lambda params: torch.optim.Adam(params),
+    )
+    torch.use_deterministic_algorithms(True)
+    try:
+        loss = module.training_step(_batch(root), 0)
+        loss.backward()
+    finally:
+        torch.use_deterministic_algorithms(False)
+    assert torch.isfinite(loss)

@@ -16,6 +16,7 @@ from mvsself import dist
 from mvsself.callbacks.pseudo_label import WEIGHTS
 from mvsself.io import atomic_write, exclusive_lock
 from mvsself.losses.pseudo import KINDS as PSEUDO_LOSSES
+from mvsself.tasks.devices import check_training_devices
 from mvsself.tasks.evaluate import evaluate
 from mvsself.tasks.generate import generate
 from mvsself.tasks.pipeline import pipeline
@@ -86,6 +87,7 @@ def check_config(cfg: DictConfig) -> None:
     for key, allowed in (("weights", WEIGHTS), ("loss", PSEUDO_LOSSES)):
         if key in pseudo and pseudo[key] not in allowed:
             raise ValueError(f"pseudo.{key} must be one of {allowed}, got {pseudo[key]!r}")
+    check_training_devices(cfg)  # trainer.precision, model.conv_autocast
 
 
 def objective(cfg: DictConfig, metrics: dict) -> float | None:

@@ -18,6 +18,7 @@ from mvsself.data import MVSDataModule
 from mvsself.eval import evaluate_depth
 from mvsself.io import LockBusyError
 from mvsself.models.checkpoint import write_weights
+from mvsself.tasks.devices import trainer_settings
 
 # how long the other processes of a multi-process launch wait for rank 0 to generate the data
 DATA_WAIT_S = 4 * 3600
@@ -96,7 +97,8 @@ def evaluate_held_out(
 def build_trainer(cfg: DictConfig, stage: str, extra_callbacks: Sequence = (), **overrides) -> L.Trainer:
     """The configured Trainer with its callbacks and loggers; checkpoints and logs are named by stage.
 
-    ``overrides`` replace trainer settings for this stage (self-training counts epochs, not steps).
+    ``overrides`` replace trainer settings for this stage (self-training counts epochs, not steps), over
+    those the device needs (:func:`~mvsself.tasks.devices.trainer_settings`: determinism on CUDA).
     """
     callbacks = list(extra_callbacks)
     for name, node in (cfg.get("callbacks") or {}).items():
@@ -106,7 +108,8 @@ def build_trainer(cfg: DictConfig, stage: str, extra_callbacks: Sequence = (), *
             callback.CHECKPOINT_NAME_LAST = f"{stage}-last"
         callbacks.append(callback)
     loggers = [hydra.utils.instantiate(node, version=stage) for node in (cfg.get("logger") or {}).values()]
-    return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False, **overrides)
+    settings = {**trainer_settings(cfg), **overrides}
+    return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False, **settings)
 
 
 def prepare_data(cfg: DictConfig, metrics: dict) -> MVSDataModule:
