@@ -365,10 +365,16 @@ def test_reference_compat_residual_interval_is_one_number_per_sample(batch_facto
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_cuda_matches_cpu(batch_factory):
+    """1e-3 holds for float32 convolutions; PyTorch lets cuDNN use TF32 by default (10-bit mantissas, errors of
+    ~1e-3 relative through 20 layers), so it is off here, and cuDNN picks deterministic algorithms. (The
+    geometry's matrix products never use TF32: mvsself.geometry.precision.)"""
     torch.manual_seed(0)
     model = CVPMVSNet(n_planes=8).eval()
     batch = batch_factory(H=48, W=64)
-    with torch.no_grad():
+    with (
+        torch.no_grad(),
+        torch.backends.cudnn.flags(enabled=True, benchmark=False, deterministic=True, allow_tf32=False),
+    ):
         cpu = run(model, batch, n_levels=2)
         gpu = run(model.cuda(), {k: v.cuda() for k, v in batch.items()}, n_levels=2)
     assert gpu.depth.device.type == "cuda"

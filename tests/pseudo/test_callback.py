@@ -210,3 +210,28 @@ def test_every_iteration_gets_a_fresh_optimiser_and_schedule_and_scratch_new_wei
     (w1, lr1, state1), (w2, lr2, state2) = watch.seen
     assert lr1 == lr2 == 1e-3 and state1 == state2 == 0  # iteration 2 did not inherit the halved lr or Adam's moments
     assert (w1, w2) == (expected[1], expected[2]) and initial not in (w1, w2)
+
+
+def test_reinitialising_draws_from_the_seed_and_restores_the_generators_of_the_layers_devices():
+    from types import SimpleNamespace
+
+    from mvsself.callbacks.pseudo_label import cuda_devices, reinitialise
+    from mvsself.pseudo.labeler import weights_fingerprint
+
+    torch.manual_seed(0)
+    a, b = CVPMVSNet(), CVPMVSNet()
+    state = torch.random.get_rng_state()
+    reinitialise(a, 3)
+    reinitialise(b, 3)
+    assert weights_fingerprint(a) == weights_fingerprint(b)
+    assert torch.equal(torch.random.get_rng_state(), state)  # the global generator is left as it was
+    assert cuda_devices(a) == []
+
+    class OnGPUs:  # what cuda_devices reads of a module whose layers sit on GPUs 1 and 0
+        def parameters(self):
+            return [SimpleNamespace(device=torch.device("cuda", 1)), SimpleNamespace(device=torch.device("cpu"))]
+
+        def buffers(self):
+            return [SimpleNamespace(device=torch.device("cuda", 0))]
+
+    assert cuda_devices(OnGPUs()) == [0, 1]

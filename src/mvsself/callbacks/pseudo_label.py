@@ -173,12 +173,22 @@ class PseudoLabelCallback(Callback):
 
 
 def reinitialise(net: torch.nn.Module, seed: int) -> None:
-    """Every layer of ``net`` back to a random initialisation drawn from ``seed`` (the global RNG is left as it was)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    """Every layer of ``net`` back to a random initialisation drawn from ``seed`` (the global RNGs are left as they
+    were). Layers on a GPU draw from that GPU's generator: it is seeded, and restored after, too."""
+    devices = cuda_devices(net)
+    with torch.random.fork_rng(devices=devices):
+        torch.random.default_generator.manual_seed(seed)
+        for index in devices:  # only the GPUs the layers are on (torch.manual_seed would seed all, lazily)
+            torch.cuda.default_generators[index].manual_seed(seed)
         for module in net.modules():
             if module is not net and hasattr(module, "reset_parameters"):
                 module.reset_parameters()
+
+
+def cuda_devices(module: torch.nn.Module) -> list[int]:
+    """The indices of the CUDA devices holding ``module``'s parameters and buffers (sorted; [] on CPU)."""
+    tensors = [*module.parameters(), *module.buffers()]
+    return sorted({t.device.index for t in tensors if t.device.type == "cuda"})
 
 
 def fresh_optimisation(trainer: L.Trainer) -> None:
