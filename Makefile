@@ -2,6 +2,8 @@
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
+# the torch the tests run with (CPU build)
+TORCH := torch==2.13.0
 
 .PHONY: setup test test-slow run lint
 setup: $(STAMP)
@@ -12,8 +14,9 @@ $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	# torch first and pinned: a CPU build lies on disk; an unpinned torch pulls a multi-GB CUDA build.
-	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -e '.[dev]'
+	# The package accepts torch>=2.4,<3 (pyproject.toml); setup and CI test this one, kept pinned below too.
+	$(VENV)/bin/pip install -q $(TORCH)
+	$(VENV)/bin/pip install -q -e '.[dev]' $(TORCH)
 	touch $(STAMP)
 
 # more pytest options through PYTEST_ARGS, e.g. `make test PYTEST_ARGS=--durations=20`
