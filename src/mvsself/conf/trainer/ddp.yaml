@@ -13,6 +13,8 @@
 #                                srun python run.py task=self_train trainer=ddp trainer.devices=4 \
 #                                  trainer.num_nodes=2 hydra.run.dir=outputs/ddp_$SLURM_JOB_ID
 #   SLURM sweeps from a login node: python run.py -m hydra/launcher=slurm trainer=ddp ... (hydra/launcher/slurm.yaml)
+# Not -m with Hydra's own launcher: Lightning starts the other ranks by re-running the command line, sweep and
+# all; the run stops at start-up saying so (mvsself.tasks.devices).
 # devices x num_nodes must equal the launcher's process count (nproc_per_node / ntasks-per-node).
 # Give every process the same hydra.run.dir: the default one holds the launch time, which each
 # process reads for itself.
