@@ -25,6 +25,7 @@ absolute error and the share within 2 scene units, over the pixels with ground t
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
@@ -125,9 +126,10 @@ def measure(net, dataset, args, bn: str) -> dict[str, dict[str, float]]:
                 position = (target - (depth_min + depth_max).view(-1, 1, 1) / 2) / (depth_max - depth_min).view(
                     -1, 1, 1
                 )
-                for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+                for lo, hi in itertools.pairwise(BINS):
                     in_bin = where & (position >= lo) & (position < hi)
-                    tally.add(f"coarse soft-argmax, truth at {lo:+.1f}..{hi:+.1f} of range", out.depths[-1], target, in_bin)
+                    name = f"coarse soft-argmax, truth at {lo:+.1f}..{hi:+.1f} of range"
+                    tally.add(name, out.depths[-1], target, in_bin)
     return tally.summary()
 
 

@@ -120,7 +120,8 @@ def test_unknown_task(tmp_path):
         cfg.task = "dance"
     with pytest.raises(ValueError, match="unknown task 'dance'"):
         run_task(cfg, run_dir=tmp_path)
-    assert set(TASKS) == {"generate", "train_unsup", "train_sup", "self_train", "pseudo", "eval", "pipeline", "summary"}
+    tasks = {"generate", "train_unsup", "train_sup", "self_train", "pseudo", "eval", "pipeline", "control", "summary"}
+    assert set(TASKS) == tasks
 
 
 @pytest.mark.parametrize(("key", "value"), [("weights", "warm"), ("loss", "l2")])
@@ -347,3 +348,32 @@ def test_every_sweep_preset_names_real_parameters(option):
     for key, values in params.items():
         assert OmegaConf.select(cfg, key) is not None, key
         assert len(str(values).split(",")) > 1
+
+
+def test_the_gap_the_labels_close_is_measured_against_more_unsupervised_steps():
+    from mvsself.tasks.control import gap_closed
+
+    metrics = {"unsup/pcd/overall": 1.0, "labels/pcd/overall": 0.7, "truth/pcd/overall": 0.6}
+    metrics |= {"unsup/depth/abs_err": 8.0, "labels/depth/abs_err": 9.0, "truth/depth/abs_err": 6.0}
+    metrics |= {"unsup/test/scan5/pcd/overall": 0.5, "labels/test/scan5/pcd/overall": 0.5}
+    metrics |= {"truth/test/scan5/pcd/overall": 0.6, "init/pcd/overall": 2.0}
+    gaps = gap_closed(metrics)
+    assert gaps["gap_closed/pcd/overall"] == pytest.approx(0.75)  # three quarters of the way to the truth
+    assert gaps["gap_closed/depth/abs_err"] == pytest.approx(-0.5)  # worse than more unsupervised steps
+    assert math.isnan(gaps["gap_closed/test/scan5/pcd/overall"])  # the truth is no better: no gap to close
+    assert "gap_closed/pcd/acc" not in gaps  # not every arm has it
+
+
+def test_control_trains_three_arms_from_one_initialisation_and_resumes(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    cfg = _compose(["task=control", f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE])
+    metrics = run_task(cfg, run_dir=tmp_path)
+    for arm in ("init", "unsup", "labels", "truth"):
+        assert metrics[f"{arm}/depth/abs_err"] > 0 and f"{arm}/pcd/overall" in metrics, arm
+    for name in ("unsup_final", "control_unsup", "iter1", "control_truth"):
+        assert (tmp_path / "checkpoints" / f"{name}.pt").is_file(), name
+    assert "gap_closed/depth/abs_err" in metrics and "labels/pseudo/coverage" in metrics
+    assert 0 <= metrics["labels/pseudo/coverage"] <= 1
+    again = run_task(cfg, run_dir=tmp_path)  # every arm and evaluation kept, the round's measures too
+    assert again["time/unsup_s"] < 1 and again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
+    assert again["labels/pseudo/coverage"] == metrics["labels/pseudo/coverage"]

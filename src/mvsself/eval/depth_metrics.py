@@ -19,7 +19,6 @@ from tqdm import tqdm
 from mvsself import dist
 from mvsself.models.batch import forward_batch
 
-
 BIAS_BINS = 2000
 
 

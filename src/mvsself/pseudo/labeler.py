@@ -210,7 +210,8 @@ class PseudoLabeler:
                 continue
             out[f"{prefix}abs_err"] = float(np.abs(errors).mean())
             out[f"{prefix}median_bias"] = float(np.median(errors))
-            out.update({f"{prefix}{threshold_name(t)}": float((np.abs(errors) <= t).mean()) for t in self.label_thresholds})
+            within = {threshold_name(t): float((np.abs(errors) <= t).mean()) for t in self.label_thresholds}
+            out.update({f"{prefix}{name}": share for name, share in within.items()})
         return out
 
     def _light(self, datamodule: MVSDataModule, scenes: list[Scene]) -> int:

@@ -16,6 +16,7 @@ evaluations. ``ckpt=`` starts every arm from that initialisation instead of trai
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -24,6 +25,8 @@ from pathlib import Path
 import lightning as L
 from omegaconf import DictConfig, open_dict
 
+from mvsself import dist
+from mvsself.io import atomic_write
 from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
 from mvsself.tasks.pipeline import evaluate_stage
@@ -93,8 +96,11 @@ def gap_closed(metrics: dict) -> dict[str, float]:
 def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: dict) -> Path:
     """The arm's weights, trained for ``steps`` from ``cfg.ckpt`` unless a finished file is there."""
     path = weights_path(run_dir / "checkpoints" / ("iter1.pt" if arm == "labels" else f"control_{arm}.pt"))
+    round_metrics = run_dir / "pseudo" / "control_labels.json"  # the round's measures, kept for a rerun
     if path.is_file():
         log.info("control, %s: found %s, not retraining", arm, path)
+        if arm == "labels" and round_metrics.is_file():
+            metrics.update(json.loads(round_metrics.read_text()))
         return path
     lr = cfg.pseudo.lr
     L.seed_everything(cfg.seed, workers=True, verbose=False)  # every arm sees the same order of samples
@@ -105,7 +111,9 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
             arm_cfg.pseudo.batches_per_epoch = steps
         trained: dict = {}
         self_train(arm_cfg, run_dir, trained, evaluate=False)
-        metrics.update({k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k})
+        measured = {k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k}
+        metrics.update(measured)
+        dist.on_rank_zero(lambda: _write_json(round_metrics, measured))
         return path
     arm_cfg = cfg.copy()
     with open_dict(arm_cfg):
@@ -120,3 +128,9 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
     trainer.fit(module, datamodule=datamodule)
     save_weights(module.net, path, f"control_{arm}")
     return path
+
+
+def _write_json(path: Path, values: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        json.dump(values, f, indent=2, default=float)
