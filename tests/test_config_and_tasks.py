@@ -374,6 +374,7 @@ def test_control_trains_three_arms_from_one_initialisation_and_resumes(tiny_synt
         assert (tmp_path / "checkpoints" / f"{name}.pt").is_file(), name
     assert "gap_closed/depth/abs_err" in metrics and "labels/pseudo/coverage" in metrics
     assert 0 <= metrics["labels/pseudo/coverage"] <= 1
+    assert "| truth |" in (tmp_path / "report.md").read_text()
     again = run_task(cfg, run_dir=tmp_path)  # every arm and evaluation kept, the round's measures too
     assert again["time/unsup_s"] < 1 and again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
     assert again["labels/pseudo/coverage"] == metrics["labels/pseudo/coverage"]

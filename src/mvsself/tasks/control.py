@@ -10,8 +10,9 @@ optimiser at the self-training learning rate:
 Every model (the initialisation too) is scored on the held-out views and on every test scan. The gap the
 labels close is ``(unsup - labels) / (unsup - truth)`` of each error (1: as good as the truth; 0: no better
 than more unsupervised steps; negative: worse), in ``gap_closed/<metric>``. Metrics are prefixed by the
-arm (``init/``, ``unsup/``, ``labels/``, ``truth/``). A rerun into the same folder keeps finished arms and
-evaluations. ``ckpt=`` starts every arm from that initialisation instead of training one.
+arm (``init/``, ``unsup/``, ``labels/``, ``truth/``); ``report.md`` tabulates the arms. A rerun into the
+same folder keeps finished arms and evaluations. ``ckpt=`` starts every arm from that initialisation
+instead of training one.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import lightning as L
 from omegaconf import DictConfig, open_dict
 
 from mvsself import dist
+from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
 from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
@@ -77,6 +79,7 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     for key in GAP_METRICS:
         if f"gap_closed/{key}" in metrics:
             log.info("gap closed by the labels, %s: %.3f", key, metrics[f"gap_closed/{key}"])
+    dist.on_rank_zero(lambda: write_pipeline_report(run_dir, metrics, list(models), 0, cfg.depth_thresholds))
 
 
 def gap_closed(metrics: dict) -> dict[str, float]:
