@@ -65,6 +65,33 @@ def launched_as_rank_zero(environ: Mapping[str, str] | None = None) -> bool:
     return True
 
 
+def local_world_size(environ: Mapping[str, str] | None = None) -> int:
+    """How many processes of this launch share this node, from the launcher's environment: torchrun's
+    ``LOCAL_WORLD_SIZE``; srun's ``SLURM_NTASKS_PER_NODE`` (or the first count of ``SLURM_TASKS_PER_NODE``,
+    ``"4(x2)"`` -> 4) in a job of several tasks; Lightning's own processes (``LOCAL_RANK`` and ``WORLD_SIZE``,
+    one node: ``trainer=ddp``) ``WORLD_SIZE`` (on several nodes this undercounts each rank's cores); else 1."""
+    env = os.environ if environ is None else environ
+    if "LOCAL_WORLD_SIZE" in env:
+        return max(1, int(env["LOCAL_WORLD_SIZE"]))
+    if int(env.get("SLURM_NTASKS", "1")) > 1:
+        per_node = env.get("SLURM_NTASKS_PER_NODE") or env.get("SLURM_TASKS_PER_NODE", "1")
+        return max(1, int(per_node.split("(")[0].split(",")[0]))
+    if "LOCAL_RANK" in env and "WORLD_SIZE" in env:
+        return max(1, int(env["WORLD_SIZE"]))
+    return 1
+
+
+def cpus_per_rank(environ: Mapping[str, str] | None = None, affinity: int | None = None) -> int:
+    """CPU cores this process may use without crowding the other ranks of its node: the cores it may run on
+    (``os.sched_getaffinity``, or ``affinity``) divided by :func:`local_world_size`, at least 1. Under srun
+    with ``SLURM_CPUS_PER_TASK`` the affinity is usually the task's own already: then at most that many."""
+    env = os.environ if environ is None else environ
+    cores = affinity if affinity is not None else len(os.sched_getaffinity(0))
+    if "SLURM_CPUS_PER_TASK" in env and int(env.get("SLURM_NTASKS", "1")) > 1:
+        return max(1, min(cores, int(env["SLURM_CPUS_PER_TASK"])))
+    return max(1, cores // local_world_size(env))
+
+
 def join_launch_group(device: torch.device, timeout: timedelta = COLLECTIVE_TIMEOUT) -> bool:
     """Join the group of a torchrun launch of several processes (``env://``), for a task without a
     Lightning strategy (``task=eval``); False where there is none to join or a group exists already.

@@ -138,3 +138,56 @@ def test_max_distance_removes_the_surface_poisson_invents_over_a_hole():
     assert (trimmed.vertices[:, 2] < 510).mean() > 0.6  # the supported part stays
     with pytest.raises(ValueError, match="max_distance"):
         PoissonSurface(max_distance=0)
+
+
+def test_voxel_fusion_is_open3ds_voxel_average_read_one_view_at_a_time():
+    import open3d as o3d
+
+    from mvsself.recon.fuse import ViewPoints, voxel_means
+
+    rng = np.random.default_rng(0)
+    views = [
+        ViewPoints(rng.normal(size=(3000, 3)) * 10, rng.integers(0, 256, (3000, 3)).astype(np.uint8), c)
+        for c in rng.normal(size=(4, 3)) * 100
+    ]
+    passes = []
+
+    def streamed():  # gives one view at a time, and records how many it has given out in each pass
+        passes.append(0)
+        for view in views:
+            passes[-1] += 1
+            yield view
+
+    points, colors, directions = voxel_means(streamed, 0.7)
+    assert passes == [4, 4]  # the bounds, then the sums
+    every = np.concatenate([v.points for v in views])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(every))
+    pcd.colors = o3d.utility.Vector3dVector(np.concatenate([v.colors for v in views]) / 255.0)
+    centers = np.concatenate([np.broadcast_to(v.camera_center, v.points.shape) for v in views])
+    pcd.normals = o3d.utility.Vector3dVector(centers - every)
+    expected = pcd.voxel_down_sample(0.7)
+    ours, theirs = np.lexsort(points.T), np.lexsort(np.asarray(expected.points).T)
+    assert len(points) == len(expected.points) < len(every)
+    np.testing.assert_allclose(points[ours], np.asarray(expected.points)[theirs], atol=1e-9)
+    np.testing.assert_allclose(colors[ours], np.asarray(expected.colors)[theirs], atol=1e-12)
+    np.testing.assert_allclose(directions[ours], np.asarray(expected.normals)[theirs], atol=1e-9)
+    # fuse_points streams a function's views and gives the cloud of the same views listed
+    listed, streamed_cloud = fuse_points(views, knn=8, voxel_size=0.7), fuse_points(streamed, knn=8, voxel_size=0.7)
+    np.testing.assert_array_equal(listed.points, streamed_cloud.points)
+    np.testing.assert_array_equal(listed.colors, streamed_cloud.colors)
+    np.testing.assert_array_equal(listed.normals, streamed_cloud.normals)
+    with pytest.raises(ValueError, match="voxel_size must be positive"):
+        voxel_means(lambda: views, 0.0)
+
+
+def test_poisson_threads_per_rank_are_the_nodes_cores_shared_by_its_ranks(monkeypatch):
+    from mvsself import dist
+
+    monkeypatch.setattr(dist.os, "sched_getaffinity", lambda pid: set(range(16)))
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "4")
+    assert PoissonSurface(n_threads="per_rank").threads() == 4
+    assert PoissonSurface(n_threads=3).threads() == 3 and PoissonSurface().threads() == -1
+    with pytest.raises(ValueError, match="n_threads"):
+        PoissonSurface(n_threads="all")
+    with pytest.raises(ValueError, match="n_threads"):
+        PoissonSurface(n_threads=0)

@@ -129,7 +129,8 @@ def filter_depths(
 
 @dataclass(frozen=True)
 class Fusion:
-    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging."""
+    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
+    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
 
     knn: int = 20
     voxel_size: float | None = None
@@ -139,14 +140,16 @@ def fuse_scene(
     scene: Scene, infer_dir: Path, filter_dir: Path, out_path: Path, fusion: Fusion, image_set: str, light: int
 ) -> dict:
     """One world-space cloud of ``scene`` from its filtered depth maps, coloured by its images."""
-    clouds = []
-    for v in sorted(scene.pairs):
-        depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
-        camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
-        images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
-        image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
-        clouds.append(view_points(depth, depth > 0, camera.K, camera.cam_T_world, image))
-    cloud = fuse_points(clouds, knn=fusion.knn, voxel_size=fusion.voxel_size)
+
+    def views():
+        for v in sorted(scene.pairs):
+            depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
+            camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
+            images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
+            image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
+            yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
+
+    cloud = fuse_points(views, knn=fusion.knn, voxel_size=fusion.voxel_size)
     write_ply(out_path, cloud)
     return {"points": len(cloud.points)}
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mvsself.dist import cpus_per_rank
 from mvsself.io.ply import PointCloud
 from mvsself.recon.meshes import Mesh
 from mvsself.recon.open3d_lazy import o3d
@@ -32,7 +33,9 @@ class PoissonSurface:
     samples_per_node: float = 1.5
     linear_fit: bool = False
     min_points: int = 100
-    n_threads: int = -1
+    # Open3D's threads: -1 every core of the machine, "per_rank" this process's share of its node's cores
+    # (dist.cpus_per_rank: several ranks on a node each surface their own scenes at once)
+    n_threads: int | str = -1
     max_distance: float | None = None
 
     def __post_init__(self) -> None:
@@ -42,6 +45,13 @@ class PoissonSurface:
             raise ValueError(f"density_quantile must be in [0, 1), got {self.density_quantile}")
         if self.max_distance is not None and not self.max_distance > 0:
             raise ValueError(f"max_distance must be positive or null, got {self.max_distance}")
+        counted = isinstance(self.n_threads, int) and (self.n_threads == -1 or self.n_threads >= 1)
+        if self.n_threads != "per_rank" and not counted:
+            raise ValueError(f"n_threads must be -1, a positive integer or 'per_rank', got {self.n_threads!r}")
+
+    def threads(self) -> int:
+        """The ``n_threads`` Open3D is given (``"per_rank"`` resolved here, at run time)."""
+        return cpus_per_rank() if self.n_threads == "per_rank" else int(self.n_threads)
 
     def __call__(self, cloud: PointCloud) -> Mesh:
         if len(cloud.points) < self.min_points:
@@ -56,7 +66,7 @@ class PoissonSurface:
                 depth=self.depth,
                 scale=self.scale,
                 linear_fit=self.linear_fit,
-                n_threads=self.n_threads,
+                n_threads=self.threads(),
                 samples_per_node=self.samples_per_node,
                 point_weight=self.point_weight,
             )

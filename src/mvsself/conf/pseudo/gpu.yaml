@@ -26,7 +26,17 @@ callback:
       min_confidence: 0.8
       n_neighbors: null
       average: true
+    fusion:
+      # Average the fused points per 0.2 mm voxel (DTU units are mm): the point density DTU's evaluation
+      # reduces every cloud to (BaseEvalMain_web.m, dst = 0.2), and finer than the cells of the octree
+      # depth 11 below (a DTU cloud spans about 600 mm: 600 / 2^11 = 0.3 mm), so the surface loses nothing;
+      # every kept pixel of 49 views (voxel_size null) was 63 M points at 1280x1024, 0.2 mm voxels 6.0 M
+      # (docs/results.md, "DTU size on CPU"). The reference fused with fusibile, each pixel used once
+      # (filter.unique: true), which leaves one point per kept pixel that no earlier view claimed.
+      voxel_size: 0.2
     surface:
       depth: 11   # reference: Screened Poisson at octree depth 11
-      # every core: single-threaded Poisson at depth 11 takes minutes a scan (not bit-reproducible)
-      n_threads: -1
+      # this rank's share of the node's cores (dist.cpus_per_rank: affinity / ranks on the node): every
+      # rank surfaces its own scenes at once; single-threaded Poisson at depth 11 takes minutes a scan
+      # (multi-threaded is not bit-reproducible)
+      n_threads: per_rank
