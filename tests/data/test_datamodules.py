@@ -78,3 +78,10 @@ def test_image_of_wrong_size_is_named(tiny_synthetic, tmp_path):
     with pytest.raises(MVSFormatError, match="image is 12x10") as info:
         ds[0]
     assert str(bad) in str(info.value)
+
+
+def test_loaders_pin_memory_where_cuda_is_or_as_told(tiny_synthetic):
+    root, cfg = tiny_synthetic
+    assert _module(root, cfg).train_dataloader().pin_memory == torch.cuda.is_available()
+    assert _module(root, cfg, pin_memory=True).val_dataloader().pin_memory
+    assert not _module(root, cfg, pin_memory=False).test_dataloader().pin_memory

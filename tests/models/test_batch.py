@@ -90,3 +90,66 @@ def test_the_feature_cache_drops_the_least_recently_used_views_beyond_its_budget
             predict_sample(net, dataset[i], 2, cache)
     assert len(cache._entries) == 3 and cache._bytes == 3 * one_view
     assert cache.hits + cache.misses == 3 * len(dataset)
+
+
+def test_the_feature_cache_takes_a_share_of_a_gpus_free_memory_and_one_gib_on_the_cpu(monkeypatch):
+    from mvsself.models.batch import FEATURE_CACHE_BYTES, feature_cache_bytes
+
+    assert feature_cache_bytes("cpu") == FEATURE_CACHE_BYTES == 1 << 30
+    assert feature_cache_bytes("cuda:0", free_bytes=80 << 30) == 40 << 30  # half of what is free
+    assert feature_cache_bytes(torch.device("cuda", 1), fraction=0.25, free_bytes=8 << 30) == 2 << 30
+    # queried: the driver's free memory plus what PyTorch's allocator holds and does not use
+    queried = []
+    monkeypatch.setattr(torch.cuda, "mem_get_info", lambda d: queried.append(d) or (10 << 30, 80 << 30))
+    monkeypatch.setattr(torch.cuda, "memory_reserved", lambda d: 6 << 30)
+    monkeypatch.setattr(torch.cuda, "memory_allocated", lambda d: 4 << 30)
+    assert feature_cache_bytes("cuda:0") == 6 << 30 and queried == [torch.device("cuda:0")]
+    with pytest.raises(ValueError, match="fraction"):
+        feature_cache_bytes("cuda:0", fraction=2, free_bytes=1)
+
+
+def test_inference_loads_images_in_workers_pinned_for_a_gpu_with_the_same_depths(tiny_synthetic):
+    from mvsself.models.batch import inference_loader, loader_workers, predict_views
+
+    assert loader_workers("cpu", cpus=16) == 0  # the CPU's cores run the network
+    assert [loader_workers("cuda:0", cpus=c) for c in (1, 2, 3, 16)] == [0, 1, 2, 4]
+    root, generator = tiny_synthetic
+    dataset = _scan_dataset(root, [0])
+    assert inference_loader(dataset, [0], "cuda:0", 0).pin_memory
+    assert (
+        not inference_loader(dataset, [0], "cpu").pin_memory and inference_loader(dataset, [0], "cpu").num_workers == 0
+    )
+    torch.manual_seed(0)
+    net = CVPMVSNet(n_planes=8)
+    counted = []
+    original = net.view_features
+    net.view_features = lambda images, n_levels=None: counted.append(images.shape[1]) or original(images, n_levels)
+    indices = [5, 0, 3, 1, 2, 4, 6, 7]  # any order: the loader keeps it
+    runs = {}
+    for workers in (0, 2):
+        counted.clear()
+        runs[workers] = list(predict_views(net, dataset, indices, 2, progress=False, num_workers=workers))
+        assert sum(counted) == generator.n_views  # the cache works across the workers' samples
+    for (a, out_a), (b, out_b) in zip(runs[0], runs[2], strict=True):
+        assert a["view_ids"].tolist() == b["view_ids"].tolist() and torch.equal(a["images"], b["images"])
+        assert torch.equal(out_a.depth, out_b.depth) and torch.equal(out_a.confidence, out_b.confidence)
+    assert [int(s["view_ids"][0]) for s, _ in runs[2]] == indices
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_gpu_inference_with_pinned_workers_gives_the_depths_of_the_main_thread(tiny_synthetic):
+    from mvsself.models.batch import FEATURE_CACHE_FRACTION, feature_cache_bytes, predict_views
+
+    root, _ = tiny_synthetic
+    dataset = _scan_dataset(root, [0])
+    torch.manual_seed(0)
+    net = CVPMVSNet(n_planes=8).cuda()
+    free, _ = torch.cuda.mem_get_info()
+    assert 0 < feature_cache_bytes("cuda") <= FEATURE_CACHE_FRACTION * (free + torch.cuda.memory_reserved()) + 1
+    indices = range(len(dataset))
+    plain = [out.depth.cpu() for _, out in predict_views(net, dataset, indices, 2, progress=False, num_workers=0)]
+    loaded = list(predict_views(net, dataset, indices, 2, progress=False, num_workers=2))
+    assert all(s["images"].is_pinned() for s, _ in loaded)
+    for a, (_, b) in zip(plain, loaded, strict=True):
+        assert torch.equal(a, b.depth.cpu())

@@ -9,6 +9,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 import lightning as L
+import torch
 from torch.utils.data import DataLoader
 
 from mvsself.data.dataset import DepthSource, ImageSet, MVSDataset
@@ -63,6 +64,7 @@ class MVSDataModule(L.LightningDataModule):
         batch_size: int = 1,
         num_workers: int = 0,
         intrinsics_size: Sequence[int] | None = None,
+        pin_memory: bool | None = None,
     ) -> None:
         super().__init__()
         self.n_src_views, self.depth_source = dict(n_src_views), dict(depth_source)
@@ -73,6 +75,8 @@ class MVSDataModule(L.LightningDataModule):
         self.image_size = tuple(image_size) if image_size is not None else None
         self.image_set, self.pseudo_dir = image_set, pseudo_dir
         self.batch_size, self.num_workers = batch_size, num_workers
+        # page-locked batches copy to a GPU faster and asynchronously (None: where CUDA is available)
+        self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
         self.intrinsics_size = tuple(intrinsics_size) if intrinsics_size is not None else None
         self._datasets: dict[str, MVSDataset] = {}
 
@@ -121,6 +125,7 @@ class MVSDataModule(L.LightningDataModule):
             shuffle=shuffle,
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
+            pin_memory=self.pin_memory,
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -67,6 +67,9 @@ class Inference:
     light: int | None = None
     # conv_autocast while inferring (null: the model's own; "auto": bf16 where the CPU has it natively)
     autocast: str | None = None
+    # processes loading the images while the network runs (null: models.batch.loader_workers, none on the CPU);
+    # not a parameter of the stage's results
+    num_workers: int | None = None
 
 
 @dataclass
@@ -288,7 +291,8 @@ class _Infer(_Stage):
     name = folder = "infer"
 
     def params(self) -> dict:
-        return {**asdict(self.labeler.inference), "light": self.round.light, "n_levels": self.round.n_levels}
+        params = {k: v for k, v in asdict(self.labeler.inference).items() if k != "num_workers"}
+        return {**params, "light": self.round.light, "n_levels": self.round.n_levels}
 
     def upstream(self, done: dict[str, StageDir]) -> dict:
         return {"weights": weights_fingerprint(self.round.net), "scenes": self.round.names}
@@ -298,9 +302,9 @@ class _Infer(_Stage):
 
     def work(self, done: dict[str, StageDir], mine: list) -> dict:
         r = self.round
-        return infer_depths(
-            r.net, r.dataset, done["infer"].path, r.n_levels, self.labeler.inference.autocast, r.progress, mine
-        )
+        inference, out = self.labeler.inference, done["infer"].path
+        workers = inference.num_workers
+        return infer_depths(r.net, r.dataset, out, r.n_levels, inference.autocast, r.progress, mine, workers)
 
     def summarize(self, done: dict[str, StageDir], parts: list[dict]) -> dict:
         return _add_counts(parts)

@@ -50,11 +50,14 @@ def infer_depths(
     autocast: str | None = None,
     progress: bool = True,
     indices: Sequence[int] | None = None,
+    num_workers: int | None = None,
 ) -> dict:
-    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``."""
+    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``;
+    ``num_workers`` image-loading processes (``None``: :func:`~mvsself.models.batch.loader_workers`)."""
     indices = range(len(dataset.keys)) if indices is None else indices
     todo = [i for i in indices if not _inferred(out_dir, dataset, i)]
-    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, f"infer {len(todo)} views"):
+    desc = f"infer {len(todo)} views"
+    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, desc, num_workers=num_workers):
         depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
         if not torch.isfinite(out.depth).all():
             raise FloatingPointError(

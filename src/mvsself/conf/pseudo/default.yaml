@@ -43,6 +43,9 @@ callback:
       light: null
       # bf16 convolutions where the CPU has native bf16 (3x faster HRR); off: fp32, null: the model's
       autocast: auto
+      # processes loading the images while the network runs (null: none on the CPU, on a GPU up to 4 of this
+      # rank's share of the node's cores, models/batch.py::loader_workers); the labels do not depend on it
+      num_workers: null
     filter:
       _target_: mvsself.recon.ConsistencyFilter
       r_max: ${pseudo.r_max}

@@ -6,3 +6,5 @@ image_set: train
 pseudo_dir: null
 batch_size: 1
 num_workers: 0
+# page-locked batches for a faster, asynchronous copy to the GPU (null: where CUDA is available)
+pin_memory: null
