@@ -419,7 +419,7 @@ def _eval(job: dict) -> dict:
     predict, held_out = evaluate.predict_depths, stages.evaluate_depth
 
     def predicting(*args, **kwargs):
-        shares["test_views"] = list(kwargs["indices"])
+        shares.setdefault("test_views", []).extend(kwargs["indices"])  # one call per test scan
         return predict(*args, **kwargs)
 
     def on_held_out(net, loader, *args, **kwargs):

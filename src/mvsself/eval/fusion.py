@@ -38,36 +38,50 @@ def predict_depths(
     progress: bool = True,
     desc: str = "predict",
     indices: Sequence[int] | None = None,
+    num_workers: int | None = None,
 ) -> dict[str, dict[int, ViewPrediction]]:
-    """Every reference view of ``dataset`` (or its samples ``indices``) -> ``{scene: {view: ViewPrediction}}``."""
+    """Every reference view of ``dataset`` (or its samples ``indices``) -> ``{scene: {view: ViewPrediction}}``.
+
+    Everything is held in host memory (about 38 MB a view at 1600x1200): evaluation asks for one scan at a
+    time. ``num_workers``: image-loading processes (``None``: :func:`~mvsself.models.batch.loader_workers`).
+    """
     out: dict[str, dict[int, ViewPrediction]] = {}
     samples = range(len(dataset)) if indices is None else indices
-    for sample, result in predict_views(net, dataset, samples, n_levels, autocast, progress, desc):
+    loop = predict_views(net, dataset, samples, n_levels, autocast, progress, desc, num_workers=num_workers)
+    for sample, result in loop:
         out.setdefault(sample["scene"], {})[int(sample["view_ids"][0])] = ViewPrediction(
             result.depth[0].float().cpu().numpy(),
             result.confidence[0].float().cpu().numpy(),
             sample["intrinsics"][0].double().numpy(),
             sample["extrinsics"][0].double().numpy(),
-            sample["images"][0].permute(1, 2, 0).numpy(),
+            # a copy: a view of the sample's images would keep every source image of the sample alive
+            np.ascontiguousarray(sample["images"][0].permute(1, 2, 0).numpy()),
             sample["depth"].numpy() if "depth" in sample else None,
         )
     return out
 
 
 def fused_views(
-    views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
+    views: dict[int, ViewPrediction],
+    pairs: dict[int, list[tuple[int, float]]],
+    check: ConsistencyFilter,
+    device: torch.device | str = "cpu",
 ) -> dict[int, FusedView]:
-    """Every view's fused depth and consistent pixels under ``check`` (none for a view without neighbours)."""
+    """Every view's fused depth and consistent pixels under ``check``, checked on ``device`` (none for a
+    view without neighbours)."""
     maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
-    return check.fuse_scene(maps, pairs)
+    return check.fuse_scene(maps, pairs, device)
 
 
 def fuse_predictions(
-    views: dict[int, ViewPrediction], pairs: dict[int, list[tuple[int, float]]], check: ConsistencyFilter
+    views: dict[int, ViewPrediction],
+    pairs: dict[int, list[tuple[int, float]]],
+    check: ConsistencyFilter,
+    device: torch.device | str = "cpu",
 ) -> tuple[PointCloud, dict[int, FusedView]]:
-    """The fused depths of every view as one coloured cloud (views in order, each view's emitted
-    pixels row-major), and each view's :class:`~mvsself.recon.filter.FusedView`."""
-    fused = fused_views(views, pairs, check)
+    """The fused depths of every view (checked on ``device``) as one coloured cloud (views in order, each
+    view's emitted pixels row-major), and each view's :class:`~mvsself.recon.filter.FusedView`."""
+    fused = fused_views(views, pairs, check, device)
     points = [
         view_points(fused[v].depth, fused[v].emitted, view.K, view.cam_T_world, view.image) for v, view in views.items()
     ]

@@ -11,7 +11,7 @@ import torch
 from omegaconf import DictConfig
 
 from mvsself import dist
-from mvsself.data import MVSDataModule
+from mvsself.data import MVSDataModule, MVSDataset
 from mvsself.eval.depth_metrics import DepthMetrics, merged_depth_errors
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
@@ -38,7 +38,7 @@ from mvsself.pseudo import inference_levels
 from mvsself.recon.filter import FusedView
 from mvsself.tasks.stages import evaluate_held_out, join_launch, prepare_data
 from mvsself.tasks.train import build_net
-from mvsself.types import Scene
+from mvsself.types import EvalGroundTruth, Scene
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +75,15 @@ def gt_free_measures(
     pairs: dict,
     masks: dict[int, np.ndarray] | None,
     photo_sources: int,
+    device: torch.device | str = "cpu",
 ) -> dict[str, float]:
-    """``eval/gt_free.py``'s measures of one scan: consistency, photometric error, mask agreement."""
+    """``eval/gt_free.py``'s measures of one scan (computed on ``device``): consistency, photometric error,
+    mask agreement."""
     out = consistent_fractions({v: f.consistent for v, f in fused.items()}, masks)
-    out |= scene_photometric_errors(views, pairs, photo_sources, masks)
+    out |= scene_photometric_errors(views, pairs, photo_sources, masks, device=device)
     if masks is not None:
-        out |= mask_agreement(
-            cloud.points, views, masks, point_origins({v: f.emitted for v, f in fused.items()}, views, masks)
-        )
+        origins = point_origins({v: f.emitted for v, f in fused.items()}, views, masks)
+        out |= mask_agreement(cloud.points, views, masks, origins, device=device)
     return out
 
 
@@ -112,9 +113,11 @@ def evaluate_model(
 
     Writes one fused cloud per test scan to ``out_dir/{scan}.ply`` with pictures of it
     (``{scan}_cloud_<view>.png``), and the test views' depth and confidence maps (PFM and PNG,
-    with error PNGs against ground truth) to ``out_dir/maps/{scan}/``. Under DDP each rank
-    evaluates its share of the held-out views and whole test scans (fusion needs all of a scan's
-    views), and every rank returns the metrics of all of them.
+    with error PNGs against ground truth) to ``out_dir/maps/{scan}/``. The test scans are predicted,
+    fused, scored and freed one at a time (host memory holds one scan's maps, whatever the test set).
+    Under DDP each rank evaluates its share of the held-out views and whole test scans (fusion needs
+    all of a scan's views), and every rank returns the metrics of all of them. ``gt_cache`` keeps loaded
+    DTU ground truth for later calls, up to ``eval.gt_cache_gib``.
     """
     gt_cache = {} if gt_cache is None else gt_cache
     metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")  # net ready for the test scans too
@@ -133,26 +136,43 @@ def _score_my_scans(
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
 ) -> tuple[list[dict], dict]:
-    """This rank's share of the test scans, predicted and scored: each scan's result (see
+    """This rank's share of the test scans, one scan at a time: each scan's result (see
     :func:`_evaluate_scan`) and the sums of the test views' depth errors."""
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
     n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
-    scenes = dist.shard(datamodule.scenes("test"))
-    names = {scene.name for scene in scenes}
-    mine = [i for i, key in enumerate(dataset.keys) if dataset.scenes[key.scene].name in names]
-    desc = f"{name}: test views ({n_levels} levels)"
-    predictions = predict_depths(
-        net, dataset, n_levels, cfg.eval.get("autocast"), progress=dist.rank() == 0, desc=desc, indices=mine
-    )
     depth_metric = DepthMetrics(cfg.depth_thresholds)
-    results = []
-    for scene in scenes:
-        views = predictions.get(scene.name, {})
-        for view in views.values():
-            if view.gt_depth is not None:
-                depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
-        results.append(_evaluate_scan(cfg, scene, views, out_dir, name, gt_cache))
+    results = [
+        _predict_and_evaluate_scan(cfg, net, dataset, n_levels, scene, depth_metric, out_dir, name, gt_cache)
+        for scene in dist.shard(datamodule.scenes("test"))
+    ]
     return results, depth_metric.metric_state
+
+
+def _predict_and_evaluate_scan(
+    cfg: DictConfig,
+    net: torch.nn.Module,
+    dataset: MVSDataset,
+    n_levels: int,
+    scene: Scene,
+    depth_metric: DepthMetrics,
+    out_dir: Path,
+    name: str,
+    gt_cache: dict[str, DTUGroundTruth],
+) -> dict:
+    """One test scan's views predicted, their depth errors added to ``depth_metric``, the scan evaluated
+    (:func:`_evaluate_scan`, on the network's device); its maps are freed on return."""
+    mine = [i for i, key in enumerate(dataset.keys) if dataset.scenes[key.scene].name == scene.name]
+    desc = f"{name}: {scene.name} test views ({n_levels} levels)"
+    autocast, workers = cfg.eval.get("autocast"), cfg.eval.get("num_workers")
+    predictions = predict_depths(
+        net, dataset, n_levels, autocast, progress=dist.rank() == 0, desc=desc, indices=mine, num_workers=workers
+    )
+    views = predictions.get(scene.name, {})
+    for view in views.values():
+        if view.gt_depth is not None:
+            depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
+    device = next(net.parameters()).device
+    return _evaluate_scan(cfg, scene, views, out_dir, name, gt_cache, device)
 
 
 def aggregate_scans(results: list[dict], depth_sums: list[dict], thresholds) -> dict[str, float]:
@@ -181,14 +201,17 @@ def _evaluate_scan(
     out_dir: Path,
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
+    device: torch.device | str = "cpu",
 ) -> dict:
     """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores
-    against ground truth (DTU's or Tanks and Temples', ``None`` without)."""
+    against ground truth (DTU's or Tanks and Temples', ``None`` without). Fusion and the GT-free measures
+    run on ``device``."""
     write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
-    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion))
+    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion), device)
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
-    measures = gt_free_measures(cloud, fused, views, scene.pairs, scene_masks(scene, views), cfg.eval.photo_sources)
+    masks = scene_masks(scene, views)
+    measures = gt_free_measures(cloud, fused, views, scene.pairs, masks, cfg.eval.photo_sources, device)
     result = {"scene": scene.name, "gt_free": measures, "scores": None}
     gt = scene.eval_gt
     if gt.tanks is not None:
@@ -201,11 +224,9 @@ def _evaluate_scan(
         )
         log.info("%s %s: T&T f-score %.4f", name, scene.name, result["scores"]["tnt/fscore"])
     elif gt.points is not None and gt.obs_mask is not None and gt.plane is not None:
-        if str(gt.points) not in gt_cache:
-            gt_cache[str(gt.points)] = load_dtu_ground_truth(gt)
         result["scores"] = scores = evaluate_dtu_cloud(
             cloud.points,
-            gt_cache[str(gt.points)],
+            cached_dtu_ground_truth(gt, gt_cache, cfg.eval.get("gt_cache_gib", 4.0)),
             thresholds=cfg.eval.pcd_thresholds,
             reduce_spacing=cfg.eval.reduce_spacing,
             max_dist=cfg.eval.max_dist,
@@ -217,6 +238,28 @@ def _evaluate_scan(
             *(scores[k] for k in ("pcd/acc", "pcd/comp", "pcd/overall")),
         )
     return result
+
+
+def ground_truth_bytes(gt: DTUGroundTruth) -> int:
+    """About the host memory of a loaded DTU ground truth: its points, their KD-tree (a copy and indices)
+    and the observability mask."""
+    return 3 * gt.points.nbytes + gt.obs_mask.mask.nbytes
+
+
+def cached_dtu_ground_truth(
+    eval_gt: EvalGroundTruth, cache: dict[str, DTUGroundTruth], max_gib: float | None
+) -> DTUGroundTruth:
+    """The DTU ground truth of ``eval_gt`` from ``cache``, else loaded and kept there while everything kept
+    stays within ``max_gib`` GiB (``None``: no limit). Nothing is dropped to make room: the pipeline scores
+    the scans in the same order at every stage, where a least-recently-used cache would never hit."""
+    key = str(eval_gt.points)
+    if key in cache:
+        return cache[key]
+    gt = load_dtu_ground_truth(eval_gt)
+    held = sum(ground_truth_bytes(g) for g in cache.values())
+    if max_gib is None or held + ground_truth_bytes(gt) <= max_gib * 2**30:
+        cache[key] = gt
+    return gt
 
 
 def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:

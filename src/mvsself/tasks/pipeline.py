@@ -73,6 +73,9 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     dist.on_rank_zero(report)
 
 
+NOT_RESULTS = ("num_workers", "gt_cache_gib")
+
+
 def evaluate_stage(
     cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, out_dir: Path, name: str, gt_cache: dict
 ) -> dict[str, float]:
@@ -82,7 +85,8 @@ def evaluate_stage(
         "weights": weights_fingerprint(net),
         "model": OmegaConf.to_container(cfg.model, resolve=True),
         "data": OmegaConf.to_container(cfg.data, resolve=True),
-        "eval": OmegaConf.to_container(cfg.eval, resolve=True),
+        # without the settings that cannot change a result (loading processes, the ground truth's cache)
+        "eval": {k: v for k, v in OmegaConf.to_container(cfg.eval, resolve=True).items() if k not in NOT_RESULTS},
         "depth_thresholds": list(cfg.depth_thresholds),
     }
     done = out_dir / "metrics.json"

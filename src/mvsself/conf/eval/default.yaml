@@ -5,6 +5,12 @@
 n_levels: null
 # bf16 convolutions where the CPU has native bf16 (auto), fp32 (off) or the model's own (null).
 autocast: auto
+# Processes loading the test images while the network runs (null: none on the CPU, on a GPU up to 4 of this
+# rank's share of the node's cores, models/batch.py::loader_workers). Results do not depend on it.
+num_workers: null
+# Loaded DTU ground truth kept for the next evaluation of the same scans (the pipeline's later stages), up to
+# this many GiB (about 0.3 GiB a DTU scan: points, KD-tree, mask); null: no limit.
+gt_cache_gib: 4.0
 # Test-time fusion (recon/filter.py, the pseudo labels' primitive): a depth is kept when more than n_min
 # of the other views (n_neighbors null = all, as fusibile and MVSNet count) agree within r_max (relative
 # to depth), and is fused as the average of the agreeing depths. The reference's fusibile setting:
