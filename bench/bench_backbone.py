@@ -3,8 +3,8 @@
 Workloads (the ones the reference network was measured on, on this CPU: 3.2 s per training
 step, 10.4 s per inference):
 
-* ``train``: one training step, batch 1, 2 sources, 160x128, 2 levels, smooth-L1 on every level
-  against a fixed target + Adam.
+* ``train``: one training step, batch 1 (``--batch``: the reference trains at 16), 2 sources,
+  160x128, 2 levels, smooth-L1 on every level against a fixed target + Adam.
 * ``infer``: inference (no grad, eval mode) at 640x480, 4 levels, 4 sources on real DTU scan 24
   (MVSNet test layout: ``cams/{id:08d}_cam.txt``, ``images/{id:08d}.png``, ``pair.txt``).
 * ``hr`` (``--hr``): inference at 1600x1200, 5 levels, 4 sources (the DTU images upsampled, K
@@ -34,7 +34,11 @@ the process and is reused) to show the effect; it is an environment setting, not
 
     python bench/bench_backbone.py [--repeats 3] [--only train,infer,sizes] [--variants default,compat,plain]
         [--hr] [--bf16] [--sizes 160x128/2,320x256/3,640x512/4,1600x1200/5] [--sources 4]
-        [--threads N] [--retain-heap] [--device cpu] [--quick]
+        [--threads N] [--retain-heap] [--device cpu] [--batch 1] [--quick]
+
+On a GPU (``--device cuda``) the times are taken after ``torch.cuda.synchronize`` and the peak is
+``torch.cuda.max_memory_allocated`` above the level before the first call; ``bench/gpu_check.sh`` runs
+``--device cuda --only train --batch 16 --variants default --bf16`` and ``--hr``.
 
 ``--quick``: the ``sizes`` rows 160x128/2 and 320x256/3 only, default, compat and bf16, one repeat.
 """
@@ -200,7 +204,9 @@ def parse_size(spec: str) -> tuple[int, int, int]:
         raise argparse.ArgumentTypeError(f"a size is WIDTHxHEIGHT/LEVELS, e.g. 640x512/4; got {spec!r}") from None
 
 
-def workload_name(work: str, n_src: int) -> str:
+def workload_name(work: str, n_src: int, batch: int = 1) -> str:
+    if work == "train" and batch != 1:
+        return f"{WORKLOADS[work]} B{batch}"
     if work in WORKLOADS:
         return WORKLOADS[work]
     width, height, levels = parse_size(work)
@@ -241,8 +247,9 @@ def run_child(args: argparse.Namespace) -> None:
     depth = None
     if work == "train":
         small = {k: v[:, :3] if k in ("images", "intrinsics", "extrinsics") else v for k, v in views.items()}
-        small = {k: v.to(device) for k, v in resize(small, 128, 160).items()}
-        target = [torch.full((1, 128 // 2**lv, 160 // 2**lv), 650.0, device=device) for lv in range(2)]
+        # the same sample args.batch times (the times and memory do not depend on the contents)
+        small = {k: v.repeat(args.batch, *([1] * (v.dim() - 1))).to(device) for k, v in resize(small, 128, 160).items()}
+        target = [torch.full((args.batch, 128 // 2**lv, 160 // 2**lv), 650.0, device=device) for lv in range(2)]
         times, cpu, peak = measure(train_step_fn(model, small, target), device, args.repeats)
     else:
         if work in WORKLOADS:
@@ -261,6 +268,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3, help="timed calls after the first (measured) one")
     parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument("--batch", type=int, default=1, help="batch size of the train workload")
     parser.add_argument("--data", type=Path, default=DATA, help="a scene in the MVSNet test layout (DTU scan 24)")
     parser.add_argument(
         "--only", default="train,infer", help=f"comma-separated workloads of {[*sorted(WORKLOADS), 'sizes']}"
@@ -324,6 +332,7 @@ def main() -> None:
             out = Path(tmp) / f"{work.replace('/', 'L')}-{name}.pt"
             cmd = [sys.executable, __file__, "--child", work, name, str(out), "--repeats", str(args.repeats)]
             cmd += ["--device", args.device, "--data", str(args.data), "--sources", str(args.sources)]
+            cmd += ["--batch", str(args.batch)]
             cmd += ["--threads", str(args.threads)] if args.threads else []
             subprocess.run(cmd, env=env, check=True)
             results[(work, name)] = torch.load(out, weights_only=True)
@@ -332,7 +341,7 @@ def main() -> None:
         f"\n{'workload':24s} {'variant':8s} {'wall med s':>10s} {'wall min s':>10s} {'cpu min s':>9s} {'peak MiB':>9s}"
     )
     for (work, name), r in results.items():
-        label = workload_name(work, args.sources)
+        label = workload_name(work, args.sources, args.batch)
         print(
             f"{label:24s} {name:8s} {statistics.median(r['times']):10.3f} {min(r['times']):10.3f} "
             f"{min(r['cpu']):9.2f} {r['peak'] / 2**20:9.0f}"

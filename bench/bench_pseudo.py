@@ -12,6 +12,9 @@ Which depths the later stages see (``--depths``):
   runs as usual, so the infer row is the real inference cost, but each written depth map is the
   view's ground truth (nearest-resampled to the inference size) with confidence 1. The filter,
   fusion, Poisson and rendering rows then work on realistic geometry without a trained network.
+* ``gt``: as ``oracle``, but the network is not run (the infer row is then the cost of loading the
+  images and writing the maps): for sizes whose inference does not fit the time on a CPU, e.g. a
+  49-view 1280x1024 scan (docs/results.md, "DTU size on CPU").
 * ``net``: the network's own depths (``--ckpt`` for trained weights; without it a randomly
   initialised network, seed ``--seed``, whose depths make the later stages unrepresentative).
 
@@ -34,9 +37,9 @@ The stages skip items whose outputs exist, so ``<out>/round1`` must not exist ye
 synthetic data: 160x128, 2 levels) and Poisson depth at most 7, unless given explicitly.
 
     python bench/bench_pseudo.py [--quick] [--data synthetic|dtu_scan24] [--scans scan1,scan2]
-        [--ckpt PATH] [--depths oracle|net] [--size 320x256] [--levels 3] [--sources 2]
+        [--ckpt PATH] [--depths oracle|gt|net] [--size 320x256] [--levels 3] [--sources 2]
         [--image-set hr|train] [--autocast auto|off|bfloat16] [--poisson-depth 8] [--device cpu]
-        [--out DIR] [key=value ...]
+        [--until filter|fuse|surface|labels] [--out DIR] [key=value ...]
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ from omegaconf import open_dict
 
 from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
+from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.pseudo import PseudoLabeler, StageDir, inference_levels
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.pseudo.stages import filter_depths, fuse_scene, infer_depths, label_scene, surface_scene
@@ -140,14 +144,15 @@ class StageMeter:
 
 # --------------------------------------------------------------------------- the oracle
 class OracleDepth(torch.nn.Module):
-    """Runs ``net`` (for its time and memory), then returns the reference view's ground-truth depth.
+    """Runs ``net`` (for its time and memory; not with ``run_net=False``), then returns the reference
+    view's ground-truth depth.
 
     The view is found by its camera (``extrinsics[0, 0]``) among the views of ``self.scene``.
     """
 
-    def __init__(self, net: torch.nn.Module) -> None:
+    def __init__(self, net: torch.nn.Module, run_net: bool = True) -> None:
         super().__init__()
-        self.net = net
+        self.net, self.run_net = net, run_net
         self.scene: Scene | None = None
 
     @property
@@ -163,13 +168,15 @@ class OracleDepth(torch.nn.Module):
         self.net.conv_autocast = value
 
     def forward(self, images, intrinsics, extrinsics, depth_min, depth_max, n_levels=None):
-        out = self.net(images, intrinsics, extrinsics, depth_min, depth_max, n_levels=n_levels)
         ref = extrinsics[0, 0].double().cpu().numpy()
         views = list(self.scene.views.values())
         view = min(views, key=lambda v: float(np.abs(v.camera.cam_T_world - ref).max()))
-        height, width = out.depth.shape[-2:]
-        depth = torch.from_numpy(resize_depth(read_pfm(view.depth), (width, height)).copy())
-        out.depths[0] = depth[None].to(out.depth)
+        height, width = images.shape[-2:]
+        depth = torch.from_numpy(resize_depth(read_pfm(view.depth), (width, height)).copy())[None].to(images)
+        if not self.run_net:
+            return CVPMVSNetOutput([depth], torch.ones_like(depth))
+        out = self.net(images, intrinsics, extrinsics, depth_min, depth_max, n_levels=n_levels)
+        out.depths[0] = depth.to(out.depth)
         out.confidence = torch.ones_like(out.depth)
         return out
 
@@ -233,12 +240,12 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
         print("no high-resolution images in this data: inferring on its image files (image_set=train)")
     has_gt = all(v.depth is not None for s in scenes for v in s.views.values())
     depths = args.depths or ("oracle" if has_gt else "net")
-    if depths == "oracle" and not has_gt:
-        raise SystemExit("--depths oracle needs ground-truth depth maps; this data has none (use --depths net)")
+    if depths in ("oracle", "gt") and not has_gt:
+        raise SystemExit(f"--depths {depths} needs ground-truth depth maps; this data has none (use --depths net)")
 
     torch.manual_seed(args.seed)
     net = build_net(cfg).to(device)
-    model = OracleDepth(net) if depths == "oracle" else net
+    model = OracleDepth(net, run_net=depths == "oracle") if depths in ("oracle", "gt") else net
     light = labeler._light(datamodule, all_scenes)
     names = [s.name for s in scenes]
 
@@ -294,7 +301,7 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
     stage(infer_dir, infer)
     stage(filter_dir, filtering)
     mesh_dir = None
-    if labeler.surface is not None:
+    if labeler.surface is not None and args.until in ("fuse", "surface", "labels"):
         fuse_dir = StageDir(round_dir, "fuse", asdict(labeler.fusion), {"filter": filter_dir.fingerprint})
         surface_dir = StageDir(round_dir, "surface", asdict(labeler.surface), {"fuse": fuse_dir.fingerprint})
 
@@ -312,8 +319,12 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
             return points, fmt_count(summary["triangles"], "triangles")
 
         stage(fuse_dir, fuse)
+        if args.until == "fuse":
+            return rows
         stage(surface_dir, surface)
         mesh_dir = surface_dir.path
+    if args.until != "labels":
+        return rows
 
     upstream = {"surface": surface_dir.fingerprint} if mesh_dir is not None else {"filter": filter_dir.fingerprint}
     labels_dir = StageDir(round_dir, "labels", {"mlf": mesh_dir is not None}, upstream)
@@ -374,7 +385,10 @@ def main() -> None:
     parser.add_argument("--scans", default=None, help="comma-separated training scans (default: all; --quick: first)")
     parser.add_argument("--ckpt", type=Path, default=None, help="network weights (default: random init)")
     parser.add_argument(
-        "--depths", choices=("oracle", "net"), default=None, help="oracle where GT depth exists, else net"
+        "--depths",
+        choices=("oracle", "gt", "net"),
+        default=None,
+        help="oracle where GT depth exists, else net; gt: oracle without running the network",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the random initialisation")
     parser.add_argument("--size", default=None, help="inference image size WxH (default: the config's, HR images)")
@@ -389,6 +403,12 @@ def main() -> None:
     )
     parser.add_argument(
         "--quick", action="store_true", help="first training scan, training-size images (LRI), Poisson depth <= 7"
+    )
+    parser.add_argument(
+        "--until",
+        choices=("filter", "fuse", "surface", "labels"),
+        default="labels",
+        help="the last stage to run (default: every stage)",
     )
     parser.add_argument("--out", type=Path, default=None, help="keep the round here (default: a temporary folder)")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. pseudo.r_max=1 pseudo=gpu")

@@ -28,11 +28,12 @@ callback:
       average: true
     fusion:
       # Average the fused points per 0.2 mm voxel (DTU units are mm): the point density DTU's evaluation
-      # reduces every cloud to (BaseEvalMain_web.m, dst = 0.2), and finer than the cells of the octree
-      # depth 11 below (a DTU cloud spans about 600 mm: 600 / 2^11 = 0.3 mm), so the surface loses nothing;
-      # every kept pixel of 49 views (voxel_size null) was 63 M points at 1280x1024, 0.2 mm voxels 6.0 M
-      # (docs/results.md, "DTU size on CPU"). The reference fused with fusibile, each pixel used once
-      # (filter.unique: true), which leaves one point per kept pixel that no earlier view claimed.
+      # reduces every cloud to (BaseEvalMain_web.m, dst = 0.2), and no coarser than the cells of octree
+      # depth 11 below (a DTU scan's cloud spans 400-600 mm: 0.2-0.3 mm cells at 2^11 a side);
+      # a synthetic 49-view 1280x1024 scan with ground-truth depths: 54 M points (every pixel with a depth,
+      # voxel_size null), 6.4 M in 0.2 mm voxels (docs/results.md, "DTU size on CPU"). The reference fused
+      # with fusibile, each pixel used once (filter.unique: true here, the other bound: one point per kept
+      # pixel that no earlier view claimed).
       voxel_size: 0.2
     surface:
       depth: 11   # reference: Screened Poisson at octree depth 11
