@@ -5,12 +5,19 @@ pipeline's), on the data of the composed config, with *oracle predictions*: each
 its ground truth (confidence 1), the network is not run, so what is measured is the evaluation's own memory and
 time at any image size. It prints, per run: the test scans and views, wall and process CPU seconds, the RSS
 before the evaluation, the process's RSS high-water mark (``VmHWM``, interpreter and data included) and the most
-test views' predictions (``ViewPrediction``) alive at once.
+test views' predictions (``ViewPrediction``) alive at once; then, per step of a scan's evaluation (predict,
+maps, fusion, cloud pictures, measures without ground truth, DTU scores), its largest RSS high-water mark and
+the part above the RSS at its start (the mark is reset before each call through ``/proc/self/clear_refs``, as
+``bench_pseudo.py`` does; the run's peak is the largest of them).
+
+``--maps-only`` replaces each scan's evaluation after its prediction by nothing: what is left is the
+predicted maps the evaluation holds (all test scans' at once in the code before the streaming, one scan's
+after), seconds instead of minutes at 1600x1200.
 
 The same script measures an older checkout: put its ``src`` first on ``PYTHONPATH``
 (``_score_my_scans``, ``predict_depths`` and ``ViewPrediction`` have the same names there).
 
-    python bench/bench_eval_memory.py [--scans N] [--threads 1] key=value ...
+    python bench/bench_eval_memory.py [--scans N] [--maps-only] [--threads 1] key=value ...
     # e.g. a 2-scan 1600x1200 test set made with
     # python run.py task=generate data.root=/tmp/eval_size data.generator.image_size=[800,600] ...
 """
@@ -18,6 +25,8 @@ The same script measures an older checkout: put its ``src`` first on ``PYTHONPAT
 from __future__ import annotations
 
 import argparse
+import ctypes
+import gc
 import os
 import tempfile
 import time
@@ -64,10 +73,34 @@ def oracle_views(net, dataset, indices, n_levels=None, autocast=None, progress=T
         yield sample, CVPMVSNetOutput([depth], torch.ones_like(depth))
 
 
+STEPS = ("predict_depths", "write_maps", "fuse_predictions", "write_cloud_pictures", "gt_free_measures")
+STEPS += ("evaluate_dtu_cloud",)
+
+
+def metered(fn, name: str, stats: dict):
+    """``fn`` with its RSS high-water mark recorded into ``stats[name]`` (max over calls)."""
+    libc = ctypes.CDLL("libc.so.6")
+
+    def call(*args, **kwargs):
+        gc.collect()
+        libc.malloc_trim(0)
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        base = status_mib("VmRSS")
+        result = fn(*args, **kwargs)
+        peak = status_mib("VmHWM")
+        old = stats.get(name, (0.0, 0.0))
+        stats[name] = (max(old[0], peak), max(old[1], peak - base))
+        return result
+
+    return call
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scans", type=int, default=None, help="the first N test scans (default: all)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    parser.add_argument("--maps-only", action="store_true", help="predict the scans, evaluate nothing")
     parser.add_argument("--out", type=Path, default=None, help="keep the maps and clouds here (default: temporary)")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides: data.root=..., data.generator...")
     args = parser.parse_args()
@@ -93,6 +126,12 @@ def main() -> None:
             weakref.finalize(self, freed)
 
     fusion.ViewPrediction, fusion.predict_views = Counted, oracle_views
+    steps: dict[str, tuple[float, float]] = {}
+    if args.maps_only:  # what stays is the maps: the peak is the interpreter, data and the maps held at once
+        evaluate._evaluate_scan = lambda cfg, scene, *rest: {"scene": scene.name, "gt_free": {}, "scores": None}
+    else:
+        for name in STEPS:
+            setattr(evaluate, name, metered(getattr(evaluate, name), name, steps))
     print(f"mvsself from {Path(mvsself.__file__).parent}; torch {torch.get_num_threads()} threads")
     size = "x".join(map(str, next(iter(chosen[0].views.values())).camera.image_size))
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,12 +140,13 @@ def main() -> None:
         start, cpu = time.perf_counter(), time.process_time()
         results, _ = evaluate._score_my_scans(cfg, Stub(), datamodule, out, "eval", {})
         seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    top = max([status_mib("VmHWM"), *(v[0] for v in steps.values())])
     print("| test scans | views | size | seconds | cpu s | RSS before MiB | peak RSS MiB | views held at most |")
     print("|---|---|---|---|---|---|---|---|")
-    print(
-        f"| {len(chosen)} | {views} | {size} | {seconds:.1f} | {cpu:.1f} | {before:.0f} | {status_mib('VmHWM'):.0f} "
-        f"| {peak[0]} |"
-    )
+    print(f"| {len(chosen)} | {views} | {size} | {seconds:.1f} | {cpu:.1f} | {before:.0f} | {top:.0f} | {peak[0]} |")
+    print("\n| step | peak RSS MiB | +MiB |\n|---|---|---|")
+    for name, (high, added) in steps.items():
+        print(f"| {name} | {high:.0f} | {added:.0f} |")
     for r in results:
         scores = r["scores"] or {}
         overall = scores.get("pcd/overall", float("nan"))

@@ -25,6 +25,23 @@ def test_pictures_mark_missing_values_black_and_order_values():
     assert error[0, 3].sum() > error[0, 2].sum()  # a larger error is brighter (inferno)
 
 
+def test_cloud_pictures_keep_the_nearest_point_of_each_pixel_whatever_the_chunk():
+    from mvsself.eval.pictures import cloud_picture
+
+    K = np.array([[10.0, 0, 2], [0, 10, 2], [0, 0, 1]])
+    # (0, 0, z) projects to pixel (2, 2), (2, 0, 30) to (2, 3); with radius 1 each covers its 3x3 neighbours
+    points = np.array([[0, 0, 50.0], [0, 0, 20], [0, 0, 20], [0, 0, -5], [2, 0, 30]])
+    colors = np.array([[10, 0, 0], [30, 0, 0], [40, 0, 0], [50, 0, 0], [60, 0, 0]], np.uint8)
+    pictures = [cloud_picture(points, colors, K, np.eye(4), (6, 5), 1, chunk=c) for c in (1, 2, 100)]
+    for picture in pictures[1:]:
+        np.testing.assert_array_equal(picture, pictures[0])
+    red = np.rint(pictures[0][..., 0] * 255).astype(int)
+    # the nearest point wins, of two equally near the first; the point behind the camera is not drawn
+    assert red[2, 2] == red[2, 3] == red[1, 1] == 30
+    assert red[2, 4] == red[3, 4] == 60  # reached by the z-30 point alone
+    assert (red[:, 0] == 0).all() and (red[0] == 0).all() and (red[:, 5] == 0).all()
+
+
 def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_synthetic, tmp_path):
     root, generator = tiny_synthetic
     torch.manual_seed(0)

@@ -57,6 +57,11 @@ def maps_picture(depth: np.ndarray, confidence: np.ndarray, gt: np.ndarray | Non
     return side_by_side(pictures, labels)
 
 
+# Points projected and splatted at once by cloud_picture (its memory: 32 bytes a point in front of the camera, plus
+# about 100 bytes a point of one chunk).
+SPLAT_CHUNK = 1 << 21
+
+
 def cloud_picture(
     points_world: np.ndarray,
     colors: np.ndarray,
@@ -64,32 +69,48 @@ def cloud_picture(
     cam_T_world: np.ndarray,
     size: tuple[int, int],
     radius: int = 0,
+    chunk: int = SPLAT_CHUNK,
 ) -> np.ndarray:
     """``(H, W, 3)`` z-buffered splats of a coloured cloud seen by a camera (``size`` = (W, H)).
 
     Each point covers the ``(2 radius + 1)^2`` pixels around its projection's nearest pixel
-    centre; the nearest point wins a pixel. ``colors`` are uint8 ``(N, 3)``; empty pixels are black.
+    centre; the nearest point wins a pixel (of equally near ones, the first splatted: offsets in order,
+    points in order). ``colors`` are uint8 ``(N, 3)``; empty pixels are black. The points are
+    projected and splatted ``chunk`` at a time into one z-buffer, so a cloud of tens of millions of
+    points (a DTU scan at 1600x1200) needs under a GB, not tens of GB.
     """
     width, height = size
     as_tensor = lambda a: torch.as_tensor(np.asarray(a, np.float64))  # noqa: E731
-    uv, z = (
-        t.numpy() for t in project(transform_points(as_tensor(cam_T_world), as_tensor(points_world)), as_tensor(K))
-    )
-    front = z > 0
-    u, v = uv[front, 0], uv[front, 1]
-    z, rgb = z[front], colors[front]
-    pixels, depths, sources = [], [], []
+    cam_T, intrinsics = as_tensor(cam_T_world), as_tensor(K)
+    columns, rows, depths, sources = [], [], [], []  # the points in front of the camera, in order
+    for start in range(0, len(points_world), chunk):
+        uv, z = (
+            t.numpy()
+            for t in project(transform_points(cam_T, as_tensor(points_world[start : start + chunk])), intrinsics)
+        )
+        front = np.flatnonzero(z > 0)
+        columns.append(np.rint(uv[front, 0]).astype(np.int64))
+        rows.append(np.rint(uv[front, 1]).astype(np.int64))
+        depths.append(z[front])
+        sources.append(front + start)
+    cat = lambda parts, dtype: np.concatenate(parts) if parts else np.zeros(0, dtype)  # noqa: E731
+    u, v, z, source = cat(columns, np.int64), cat(rows, np.int64), cat(depths, np.float64), cat(sources, np.int64)
+    nearest = np.full(height * width, np.inf)
+    winner = np.full(height * width, -1, np.int64)
     for di, dj in itertools.product(range(-radius, radius + 1), repeat=2):
-        j, i = np.rint(u).astype(np.int64) + dj, np.rint(v).astype(np.int64) + di
-        inside = (j >= 0) & (j < width) & (i >= 0) & (i < height)
-        pixels.append(i[inside] * width + j[inside])
-        depths.append(z[inside])
-        sources.append(np.flatnonzero(inside))
-    pixel, depth, source = np.concatenate(pixels), np.concatenate(depths), np.concatenate(sources)
-    order = np.lexsort((depth, pixel))  # by pixel, nearest first
-    first = np.unique(pixel[order], return_index=True)[1]
+        for start in range(0, len(z), chunk):
+            e = slice(start, start + chunk)
+            j, i = u[e] + dj, v[e] + di
+            inside = (j >= 0) & (j < width) & (i >= 0) & (i < height)
+            pixel, depth, point = i[inside] * width + j[inside], z[e][inside], source[e][inside]
+            order = np.lexsort((depth, pixel))  # by pixel, nearest first, ties in splatting order
+            first = order[np.unique(pixel[order], return_index=True)[1]]
+            pixel, depth, point = pixel[first], depth[first], point[first]
+            nearer = depth < nearest[pixel]  # strictly: of equally near points the first splatted stays
+            nearest[pixel[nearer]], winner[pixel[nearer]] = depth[nearer], point[nearer]
     picture = np.zeros((height * width, 3), np.float32)
-    picture[pixel[order][first]] = rgb[source[order][first]] / 255.0
+    hit = winner >= 0
+    picture[hit] = colors[winner[hit]] / 255.0
     return picture.reshape(height, width, 3)
 
 

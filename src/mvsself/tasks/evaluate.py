@@ -226,7 +226,7 @@ def _evaluate_scan(
     elif gt.points is not None and gt.obs_mask is not None and gt.plane is not None:
         result["scores"] = scores = evaluate_dtu_cloud(
             cloud.points,
-            cached_dtu_ground_truth(gt, gt_cache, cfg.eval.get("gt_cache_gib", 4.0)),
+            cached_dtu_ground_truth(gt, gt_cache, cfg.eval.get("gt_cache_gib")),
             thresholds=cfg.eval.pcd_thresholds,
             reduce_spacing=cfg.eval.reduce_spacing,
             max_dist=cfg.eval.max_dist,
