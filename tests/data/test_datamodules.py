@@ -101,3 +101,10 @@ def test_resize_depth_reads_a_plane_at_the_new_pixel_centres():
     edge[:, 33:] += 100.0  # a depth step inside the block of columns 32-33
     assert (resize_depth(edge, (32, 24))[:, 16] == 0).all() and (resize_depth(edge, (32, 24))[:, 15] > 0).all()
     assert resize_depth(fine, (48, 36)).shape == (36, 48)
+
+
+def test_loaders_pin_memory_where_cuda_is_or_as_told(tiny_synthetic):
+    root, cfg = tiny_synthetic
+    assert _module(root, cfg).train_dataloader().pin_memory == torch.cuda.is_available()
+    assert _module(root, cfg, pin_memory=True).val_dataloader().pin_memory
+    assert not _module(root, cfg, pin_memory=False).test_dataloader().pin_memory

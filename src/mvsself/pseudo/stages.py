@@ -50,11 +50,14 @@ def infer_depths(
     autocast: str | None = None,
     progress: bool = True,
     indices: Sequence[int] | None = None,
+    num_workers: int | None = None,
 ) -> dict:
-    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``."""
+    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``;
+    ``num_workers`` image-loading processes (``None``: :func:`~mvsself.models.batch.loader_workers`)."""
     indices = range(len(dataset.keys)) if indices is None else indices
     todo = [i for i in indices if not _inferred(out_dir, dataset, i)]
-    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, f"infer {len(todo)} views"):
+    desc = f"infer {len(todo)} views"
+    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, desc, num_workers=num_workers):
         depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
         if not torch.isfinite(out.depth).all():
             raise FloatingPointError(
@@ -129,7 +132,8 @@ def filter_depths(
 
 @dataclass(frozen=True)
 class Fusion:
-    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging."""
+    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
+    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
 
     knn: int = 20
     voxel_size: float | None = None
@@ -139,14 +143,16 @@ def fuse_scene(
     scene: Scene, infer_dir: Path, filter_dir: Path, out_path: Path, fusion: Fusion, image_set: str, light: int
 ) -> dict:
     """One world-space cloud of ``scene`` from its filtered depth maps, coloured by its images."""
-    clouds = []
-    for v in sorted(scene.pairs):
-        depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
-        camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
-        images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
-        image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
-        clouds.append(view_points(depth, depth > 0, camera.K, camera.cam_T_world, image))
-    cloud = fuse_points(clouds, knn=fusion.knn, voxel_size=fusion.voxel_size)
+
+    def views():
+        for v in sorted(scene.pairs):
+            depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
+            camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
+            images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
+            image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
+            yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
+
+    cloud = fuse_points(views, knn=fusion.knn, voxel_size=fusion.voxel_size)
     write_ply(out_path, cloud)
     return {"points": len(cloud.points)}
 

@@ -26,7 +26,18 @@ callback:
       min_confidence: 0.8
       n_neighbors: null
       average: true
+    fusion:
+      # Average the fused points per 0.2 mm voxel (DTU units are mm): the point density DTU's evaluation
+      # reduces every cloud to (BaseEvalMain_web.m, dst = 0.2), and no coarser than the cells of octree
+      # depth 11 below (a DTU scan's cloud spans 400-600 mm: 0.2-0.3 mm cells at 2^11 a side);
+      # a synthetic 49-view 1280x1024 scan with ground-truth depths: 54 M points (every pixel with a depth,
+      # voxel_size null), 6.4 M in 0.2 mm voxels (docs/results.md, "DTU size on CPU"). The reference fused
+      # with fusibile, each pixel used once (filter.unique: true here, the other bound: one point per kept
+      # pixel that no earlier view claimed).
+      voxel_size: 0.2
     surface:
       depth: 11   # reference: Screened Poisson at octree depth 11
-      # every core: single-threaded Poisson at depth 11 takes minutes a scan (not bit-reproducible)
-      n_threads: -1
+      # this rank's share of the node's cores (dist.cpus_per_rank: affinity / ranks on the node): every
+      # rank surfaces its own scenes at once; single-threaded Poisson at depth 11 takes minutes a scan
+      # (multi-threaded is not bit-reproducible)
+      n_threads: per_rank
