@@ -196,6 +196,7 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     # the averaged re-projections of exact depths are bilinear reads: exact on planes, within 0.1 at slants
     assert result.metrics["abs_err"] < 0.1
     assert result.metrics["model_abs_err"] < 1e-3  # the oracle's own depths, on the same pixels
+    assert abs(result.metrics["median_bias"]) < 0.05 and abs(result.metrics["model_median_bias"]) < 1e-3
     every = _labeler(surface=None, filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
     plain = every.run(OracleNet(scene), dm, tmp_path / "p", progress=False)
     assert result.metrics["kept_fraction"] < plain.metrics["kept_fraction"]  # pixels used once

@@ -174,7 +174,7 @@ class PseudoLabeler:
         metrics["kept_fraction"] = summaries["filter"]["kept_fraction"]
         if "fuse" in summaries:
             metrics["points"] = summaries["fuse"]["points"]
-        quality = ("coverage", "abs_err", *(threshold_name(t) for t in self.label_thresholds))
+        quality = ("coverage", "abs_err", "median_bias", *(threshold_name(t) for t in self.label_thresholds))
         quality += tuple(f"model_{name}" for name in quality[1:])
         metrics.update({k: summaries["render"][k] for k in quality if k in summaries["render"]})
         return metrics
