@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -14,7 +16,10 @@ def tiny_synthetic(tmp_path_factory) -> tuple[Path, object]:
 
     cfg = tiny_generator()
     root = tmp_path_factory.mktemp("synthetic")
-    generate_dataset(root, cfg, progress=False)
+    made = os.environ.get("MVSSELF_TINY_SYNTHETIC")  # generated before (bench/gpu_check.sh: a box without Open3D)
+    if made:
+        shutil.copytree(made, root, dirs_exist_ok=True)
+    generate_dataset(root, cfg, progress=False)  # nothing left to do when the copy is complete
     return root, cfg
 
 
