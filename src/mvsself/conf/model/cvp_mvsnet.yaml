@@ -24,7 +24,8 @@ regularizer_channels: [16, 32, 64]
 reference_compat: false
 # Sizes not divisible by 2**n_levels are padded at the bottom/right (F.pad mode), outputs cropped back.
 pad_mode: replicate
-# Speed-only execution choices (channels-last, CPU layout fix, folded batch norm in eval).
+# Speed-only execution choices (channels-last, CPU layout fix, batch norm folded into the convolutions
+# when inference_batch_norm=running).
 fast_kernels: true
 # Autocast the convolutions while training: null (fp32), a dtype name (bfloat16), or auto
 # (bfloat16 on CPUs with native bf16 units, AMX / AVX512-BF16, and on CUDA GPUs with bf16, Ampere and
