@@ -29,12 +29,11 @@ from omegaconf import DictConfig, open_dict
 from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
-from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
-from mvsself.tasks.pipeline import evaluate_stage
+from mvsself.tasks.pipeline import evaluate_stages
 from mvsself.tasks.self_train import self_train
 from mvsself.tasks.stages import build_trainer, prepare_data, save_weights
-from mvsself.tasks.train import build_net, build_system, train_unsup
+from mvsself.tasks.train import build_system, train_unsup
 
 log = logging.getLogger(__name__)
 
@@ -66,15 +65,7 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
         models[arm] = _train_arm(arm_cfg, run_dir, arm, steps, metrics)
         metrics[f"time/{arm}_s"] = time.perf_counter() - start
 
-    start = time.perf_counter()
-    datamodule = prepare_data(cfg, {})
-    gt_cache: dict = {}
-    for name, path in models.items():
-        net = build_net(cfg)
-        load_weights(net, path)
-        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
-        metrics.update({f"{name}/{k}": v for k, v in result.items()})
-    metrics["time/eval_s"] = time.perf_counter() - start
+    evaluate_stages(cfg, models, run_dir, metrics)
     metrics.update(gap_closed(metrics))
     for key in GAP_METRICS:
         if f"gap_closed/{key}" in metrics:

@@ -15,6 +15,7 @@ import logging
 import time
 from pathlib import Path
 
+import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
@@ -28,7 +29,7 @@ from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
 from mvsself.tasks.self_train import self_train
 from mvsself.tasks.stages import prepare_data
-from mvsself.tasks.train import build_net, train_unsup
+from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
 
@@ -54,17 +55,9 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     metrics.update({k: v for k, v in trained.items() if k.startswith(("pseudo/", "time/"))})
     metrics["time/self_train_s"] = time.perf_counter() - start
 
-    start = time.perf_counter()
-    datamodule = prepare_data(cfg, {})
     iterations = {f"iter{k}": weights_path(checkpoints / f"iter{k}.pt") for k in range(1, cfg.pseudo.rounds + 1)}
     stages = {"init": init_ckpt} | iterations
-    gt_cache: dict = {}
-    for name, path in stages.items():
-        net = build_net(cfg)
-        load_weights(net, path)
-        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
-        metrics.update({f"{name}/{k}": v for k, v in result.items()})
-    metrics["time/eval_s"] = time.perf_counter() - start
+    evaluate_stages(cfg, stages, run_dir, metrics)
 
     def report() -> None:
         path = write_pipeline_report(run_dir, metrics, list(stages), cfg.pseudo.rounds, cfg.depth_thresholds)
@@ -74,6 +67,20 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
 
 
 NOT_RESULTS = ("num_workers", "gt_cache_gib")
+
+
+def evaluate_stages(cfg: DictConfig, stages: dict[str, Path], run_dir: Path, metrics: dict) -> None:
+    """Every stage's weights scored into ``run_dir/eval/<stage>`` (:func:`evaluate_stage`), metrics prefixed by
+    the stage's name, and ``time/eval_s``; the test scans' ground truth is loaded once for all of them."""
+    start = time.perf_counter()
+    datamodule = prepare_data(cfg, {})
+    gt_cache: dict = {}
+    for name, path in stages.items():
+        net = hydra.utils.instantiate(cfg.model)
+        load_weights(net, path)
+        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
+        metrics.update({f"{name}/{k}": v for k, v in result.items()})
+    metrics["time/eval_s"] = time.perf_counter() - start
 
 
 def evaluate_stage(
