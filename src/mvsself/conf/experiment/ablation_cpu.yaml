@@ -1,8 +1,8 @@
 # @package _global_
 # CPU stand-in for experiment=ablation on the synthetic data: the same 8-job grid, each one round
-# of pseudo labels + 100 self-training steps from one unsupervised model (about 8 minutes a job,
-# 60 in all on 2 cores, fp32). The start: checkpoints/unsup_final.pt of experiment=main_cpu (or of the
-# probability job of synthesis_cpu).
+# of pseudo labels + 120 self-training steps from one unsupervised model (fp32; the grid as a whole
+# is not timed: a round of main_cpu's is in docs/results.md, "The main job"). The start:
+# checkpoints/unsup_final.pt of experiment=main_cpu (or of the probability job of synthesis_cpu).
 #   python run.py -m experiment=ablation_cpu ckpt=<main_cpu run>/checkpoints/unsup_final.pt
 #   python run.py task=summary summary.dir=outputs/experiment/ablation_cpu/<time>
 defaults:

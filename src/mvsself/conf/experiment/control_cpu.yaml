@@ -2,7 +2,8 @@
 # The paper's claim against the control that decides it, on the built-in data: from each seed's
 # unsupervised initialisation (150 steps), 120 more unsupervised steps, one pseudo-label round of 120
 # steps, and 120 steps on the ground truth; each model scored on the held-out scan and on six test
-# scans (5-10). One job per seed, then one table:
+# scans (5-10). A job took 59-72 minutes at one thread on a shared 2-core AMD EPYC (docs/results.md,
+# "The fair control"). One job per seed, then one table:
 #   python run.py -m experiment=control_cpu seed=1,2,3
 #   python run.py task=summary summary.dir=outputs/experiment/control_cpu/<time> \
 #     'summary.metrics=[gap_closed/pcd/overall,gap_closed/depth/abs_err,unsup/pcd/overall,labels/pcd/overall,truth/pcd/overall]'

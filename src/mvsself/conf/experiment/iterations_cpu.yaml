@@ -1,6 +1,7 @@
 # @package _global_
-# CPU stand-in for experiment=iterations: the synthetic pipeline with 4 outer iterations
-# (init, iter1..iter4 in report.md); about 45 minutes on 2 cores (fp32).
+# CPU stand-in for experiment=iterations: the synthetic pipeline with 150 unsupervised steps and 4
+# outer iterations of 120 self-training steps each (init, iter1..iter4 in report.md; fp32, not timed
+# as a whole: a round and an evaluation of main_cpu's are in docs/results.md, "The main job").
 #   python run.py experiment=iterations_cpu
 defaults:
   - override /data: synthetic

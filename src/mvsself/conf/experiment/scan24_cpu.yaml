@@ -1,14 +1,16 @@
 # @package _global_
 # The whole self-supervised pipeline on real photographs: DTU scan 24 (49 views, exact
-# calibration, object masks, no ground truth; ../shared/data/dtu_real). Training at 160x120, HRR
-# pseudo labels at 320x240 with 3 levels (the photographs resized), evaluation at 320x240.
+# calibration, object masks, no ground truth; ../shared/data/dtu_real). 300 unsupervised steps at
+# 160x120, then 2 rounds of HRR pseudo labels at 320x240 with 3 levels (the photographs resized) +
+# 100 self-training steps each, evaluation at 320x240.
 # Without ground truth the report scores each stage with eval/gt_free.py: geometric consistency,
 # photometric re-projection error and the fused cloud against the object masks, with pictures of
 # depth maps and fused clouds.
-#   python run.py experiment=scan24_cpu        (24 minutes on 2 CPU cores, fp32)
+#   python run.py experiment=scan24_cpu        (23 min 41 s on 2 CPU cores, fp32: docs/results.md "Real photographs")
 # At the photographs' own 640x480 (4 levels) each of the 49 inferences per round and per evaluated
-# model takes ~4x longer (~6 s a view in fp32 here): add
-#   pseudo.callback.labeler.inference.image_size=[640,480] eval.image_size=[640,480]   (~50 minutes)
+# model has 4x the pixels (6.2 s a view in fp32 on a 2-core CPU, docs/results.md "Speed of the
+# network"; the whole run at that size is not timed): add
+#   pseudo.callback.labeler.inference.image_size=[640,480] eval.image_size=[640,480]
 defaults:
   - override /data: dtu_scan24
 

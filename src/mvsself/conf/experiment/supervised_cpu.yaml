@@ -1,6 +1,7 @@
 # @package _global_
-# CPU stand-in for experiment=supervised: 300 steps on the synthetic data's ground-truth depth;
-# about 15 minutes on 2 cores (fp32). Compare its held-out depth/abs_err with experiment=main_cpu's.
+# CPU stand-in for experiment=supervised: 150 steps (trainer=cpu) on the synthetic data's
+# ground-truth depth, the same steps and size as experiment=main_cpu's initialisation (not timed on
+# its own). Compare its held-out depth/abs_err with experiment=main_cpu's.
 #   python run.py experiment=supervised_cpu
 defaults:
   - override /data: synthetic

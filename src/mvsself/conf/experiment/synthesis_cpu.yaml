@@ -1,6 +1,7 @@
 # @package _global_
-# CPU stand-in for experiment=synthesis: two 300-step unsupervised trainings on the synthetic
-# data, probability-based synthesis vs depth warping; about 30 minutes on 2 cores (fp32).
+# CPU stand-in for experiment=synthesis: two 150-step unsupervised trainings (trainer=cpu) on the
+# synthetic data, probability-based synthesis vs depth warping (one job each; each as long as
+# experiment=main_cpu's initialisation, docs/results.md "The main job").
 #   python run.py -m experiment=synthesis_cpu
 #   python run.py task=summary summary.dir=outputs/experiment/synthesis_cpu/<time>
 defaults:

@@ -1,9 +1,9 @@
 # @package _global_
 # CPU stand-in for experiment=tanks_finetune: fine-tune a model without labels on scenes it has
-# not seen. Start from experiment=main_cpu's iter2.pt and self-train (2 rounds) on a second
-# synthetic dataset with other scenes (another seed, more and shinier objects); its held-out
+# not seen. Start from experiment=main_cpu's iter2.pt and self-train (2 rounds of 120 steps) on a
+# second synthetic dataset with other scenes (another seed, more and shinier objects); its held-out
 # views have ground truth, so the gain is measured (compare with task=eval of the start model).
-# About 15 minutes on 2 cores, fp32 (+ 1 to generate the data once).
+# fp32; not timed as a whole (the data is generated once on first use).
 #   python run.py experiment=tanks_finetune_cpu ckpt=<main_cpu run>/checkpoints/iter2.pt
 defaults:
   - override /data: synthetic
