@@ -10,7 +10,8 @@ import torch
 import torch.nn.functional as F
 
 from mvsself.geometry.cameras import scale_intrinsics, unproject
-from mvsself.geometry.warping import relative_pose, sample_source, warp_by_homography
+from mvsself.geometry.hypotheses import pixel_depth_interval, plane_sweep_depths, residual_hypotheses
+from mvsself.geometry.warping import relative_pose, sample_source, warp_by_depth, warp_by_homography
 from mvsself.models import (
     CVPMVSNet,
     CVPMVSNetOutput,
@@ -429,3 +430,118 @@ def test_small_batch_one_volumes_run_permuted_with_the_same_numbers():
     (yb * g).sum().backward()
     torch.testing.assert_close(xa.grad, xb.grad, rtol=1e-3, atol=1e-4)
     torch.testing.assert_close(fast.conv2.conv.weight.grad, plain.conv2.conv.weight.grad, rtol=1e-3, atol=1e-3)
+
+
+# ----------------------------------------------------------------------------- forward as its documented steps
+def _forward_step_by_step(model: CVPMVSNet, batch: dict, n_levels: int) -> CVPMVSNetOutput:
+    """The forward pass written out level by level from the public building blocks, with autograd (whole warps,
+    no pieces), for the default options: a slow path to hold :meth:`CVPMVSNet.forward` to, bit for bit."""
+    images, intrinsics = batch["images"], batch["intrinsics"]
+    B, V, _, H, W = images.shape
+    d_min, d_max = batch["depth_min"], batch["depth_max"]
+    feats_per_level = model.view_features(images, n_levels)
+    src_T_ref = relative_pose(batch["extrinsics"][:, :1], batch["extrinsics"][:, 1:])
+    depths, probs, hypos = {}, {}, {}
+    for level in reversed(range(n_levels)):
+        feats = feats_per_level[level]
+        h, w = feats[0].shape[-2:]
+        K = level_intrinsics(intrinsics, level)
+        K_ref_inv = torch.linalg.inv(K[:, 0])
+        camera = [(feats[i], K[:, 0], K[:, i], src_T_ref[:, i - 1]) for i in range(1, V)]
+        if level == n_levels - 1:
+            planes = plane_sweep_depths(d_min, d_max, model.n_planes)
+            warped = [warp_by_homography(*c, planes, h, w, False, K_ref_inv) for c in camera]
+            hypo = planes[:, :, None, None]
+        else:
+            up = F.interpolate(depths[level + 1][:, None], scale_factor=2, mode="bicubic", align_corners=False)[:, 0]
+            with torch.no_grad():
+                cap = ((d_max - d_min) / model.n_residual).view(B, 1, 1)
+                delta = pixel_depth_interval(up.detach(), K[:, 0], K[:, 1:], src_T_ref, 1.0, cap, K_ref_inv)
+            hypo = residual_hypotheses(up, delta, model.n_residual)
+            warped = [warp_by_depth(*c, hypo.detach(), False, K_ref_inv) for c in camera]
+        cost = variance_cost(feats[0].unsqueeze(2), warped, memory_format=torch.channels_last_3d)
+        probs[level] = torch.softmax(model.cost_reg_refine(cost), dim=1)
+        depths[level] = expected_depth(probs[level], hypo)
+        hypos[level] = hypo.expand(B, -1, h, w)
+    size = [(math.ceil(H / 2**level), math.ceil(W / 2**level)) for level in range(n_levels)]
+    return CVPMVSNetOutput(
+        depths=[depths[lv][..., :h, :w] for lv, (h, w) in enumerate(size)],
+        confidence=photometric_confidence(probs[0])[..., :H, :W],
+        prob_volumes=[probs[lv][..., :h, :w] for lv, (h, w) in enumerate(size)],
+        hypotheses=[hypos[lv][..., :h, :w] for lv, (h, w) in enumerate(size)],
+    )
+
+
+@pytest.mark.parametrize("n_levels", [2, 3])
+def test_forward_equals_its_steps_written_out_bit_for_bit(batch_factory, n_levels):
+    """Training mode, 2 samples of 3 views, a size that is padded (42x54 -> 48x56 at 3 levels): every level's
+    depth, probabilities and hypotheses, the confidence, and the parameters' gradients are the same bits (and
+    the probabilities the same on the inference path, without autograd)."""
+    torch.manual_seed(0)
+    model = CVPMVSNet(n_planes=8, n_residual=4)
+    batch = batch_factory(B=2, H=42, W=54)
+
+    def loss(out):
+        return sum(d.sum() for d in out.depths) + sum((p * p).sum() for p in out.prob_volumes)
+
+    # The gradient of a shared module sums its uses in the graph's node order: so both paths get their features
+    # from view_features (all levels at once), whereas forward computes its own a level at a time.
+    got = run(model, batch, n_levels=n_levels, features=model.view_features(batch["images"], n_levels))
+    with torch.no_grad():
+        own_features = run(model, batch, n_levels=n_levels, keep_volumes=True)
+    assert all(torch.equal(a, b) for a, b in zip(got.prob_volumes, own_features.prob_volumes, strict=True))
+    loss(got).backward()
+    got_grads = [p.grad.clone() for p in model.parameters()]
+    model.zero_grad()
+    want = _forward_step_by_step(model, batch, n_levels)
+    loss(want).backward()
+    for name in ("depths", "prob_volumes", "hypotheses"):
+        assert len(getattr(got, name)) == n_levels
+        for level, (a, b) in enumerate(zip(getattr(got, name), getattr(want, name), strict=True)):
+            assert a.shape == b.shape and torch.equal(a, b), (name, level)
+    coarsest = {2: (21, 27), 3: (11, 14)}[n_levels]  # ceil(42 / 2**l) x ceil(54 / 2**l)
+    assert got.depth.shape == (2, 42, 54) and got.depths[-1].shape[-2:] == coarsest
+    assert torch.equal(got.confidence, want.confidence)
+    assert all(torch.equal(a, p.grad) for a, p in zip(got_grads, model.parameters(), strict=True))
+
+
+def test_output_cropped_to_the_top_left_of_every_level():
+    depths = [torch.arange(2 * 8 * 12.0).view(2, 8, 12), torch.arange(2 * 4 * 6.0).view(2, 4, 6)]
+    images = [torch.rand(2, 3, 3, 8, 12), torch.rand(2, 3, 3, 4, 6)]
+    K = [torch.eye(3).expand(2, 3, 3, 3), 0.5 * torch.eye(3).expand(2, 3, 3, 3)]
+    padded = CVPMVSNetOutput(depths=depths, confidence=depths[0] / 100, intrinsics=K, images=images)
+    out = padded.cropped(7, 9)
+    assert [tuple(d.shape) for d in out.depths] == [(2, 7, 9), (2, 4, 5)]  # ceil(7 / 2) x ceil(9 / 2) at level 1
+    assert torch.equal(out.depths[0], depths[0][:, :7, :9]) and torch.equal(out.depths[1], depths[1][:, :, :5])
+    assert out.depth[1, 6, 8].item() == 96 + 6 * 12 + 8  # sample 1, row 6, column 8 of the 8 x 12 level
+    assert torch.equal(out.confidence, depths[0][:, :7, :9] / 100)
+    assert out.images[1].shape == (2, 3, 3, 4, 5) and torch.equal(out.images[1], images[1][..., :5])
+    assert out.intrinsics is K  # a top-left crop keeps the origin
+    assert out.prob_volumes == [] and out.hypotheses == []  # not kept stays not kept
+    assert out.depths[0].data_ptr() == depths[0].data_ptr()  # views, not copies
+
+
+@pytest.mark.parametrize("compat", [False, True])
+def test_source_warps_pick_the_warp_by_the_hypotheses_shape_and_cut_pieces(batch_factory, compat):
+    """(B, D) planes go through the homography warp, (B, D, h, w) depths through the projection; a piece of
+    hypotheses d0:d1 and rows r0:r1 is that part of the whole warp."""
+    from mvsself.models.cvp_mvsnet import SourceWarps
+
+    batch = batch_factory(B=2, H=12, W=16)
+    torch.manual_seed(0)
+    feats = [torch.randn(2, 4, 12, 16) for _ in range(3)]
+    K = batch["intrinsics"]
+    K_inv = torch.linalg.inv(K[:, 0])
+    src_T_ref = relative_pose(batch["extrinsics"][:, :1], batch["extrinsics"][:, 1:])
+    planes = plane_sweep_depths(batch["depth_min"], batch["depth_max"], 6)
+    per_pixel = 2.0 + 4.0 * torch.rand(2, 5, 12, 16)
+    by_planes = SourceWarps(feats, K, K_inv, src_T_ref, planes, reference_compat=compat)
+    by_pixel = SourceWarps(feats, K, K_inv, src_T_ref, per_pixel, reference_compat=compat)
+    for i in (1, 2):
+        camera = (feats[i], K[:, 0], K[:, i], src_T_ref[:, i - 1])
+        whole = warp_by_homography(*camera, planes, 12, 16, compat, K_inv)
+        assert torch.equal(by_planes(i), whole)
+        torch.testing.assert_close(by_planes(i, 2, 4, 5, 9), whole[:, :, 2:4, 5:9], rtol=1e-5, atol=1e-5)
+        whole = warp_by_depth(*camera, per_pixel, compat, K_inv)
+        assert torch.equal(by_pixel(i), whole)
+        torch.testing.assert_close(by_pixel(i, 1, 3, 4, 12), whole[:, :, 1:3, 4:12], rtol=1e-5, atol=1e-5)

@@ -69,6 +69,7 @@ import contextlib
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -89,6 +90,8 @@ __all__ = [
     "ConvBnReLU3d",
     "CostRegularizer",
     "FeatureNet",
+    "LevelEstimate",
+    "SourceWarps",
     "cost_piece_bytes",
     "expected_depth",
     "level_intrinsics",
@@ -157,6 +160,42 @@ class CVPMVSNetOutput:
     def depth(self) -> Tensor:
         """The finest depth map ``(B, H, W)``."""
         return self.depths[0]
+
+    def cropped(self, height: int, width: int) -> CVPMVSNetOutput:
+        """The output for the top-left ``height x width`` pixels of the input: level ``l`` cropped to its top-left
+        ``ceil(height / 2**l) x ceil(width / 2**l)`` pixels (views, no copies); the intrinsics are unchanged, as the
+        origin is."""
+        sizes = [(math.ceil(height / 2**level), math.ceil(width / 2**level)) for level in range(len(self.depths))]
+        return CVPMVSNetOutput(
+            depths=_top_left(self.depths, sizes),
+            confidence=self.confidence[..., :height, :width],
+            prob_volumes=_top_left(self.prob_volumes, sizes),
+            hypotheses=_top_left(self.hypotheses, sizes),
+            intrinsics=self.intrinsics,
+            images=_top_left(self.images, sizes),
+        )
+
+
+def _top_left(per_level: list[Tensor], sizes: list[tuple[int, int]]) -> list[Tensor]:
+    """``per_level[l][..., :h_l, :w_l]`` for ``(h_l, w_l) = sizes[l]``; an empty list (volumes not kept) stays empty."""
+    if not per_level:
+        return []
+    return [t[..., :h, :w] for t, (h, w) in zip(per_level, sizes, strict=True)]
+
+
+class LevelEstimate(NamedTuple):
+    """What one pyramid level of :meth:`CVPMVSNet.forward` gives, at the padded size.
+
+    Attributes:
+        depth: ``(B, h, w)`` the expected depth.
+        prob: ``(B, D, h, w)`` softmax over the hypotheses; ``None`` where the volumes are not kept.
+        hypotheses: ``(B, D, h, w)`` the depth of every hypothesis (the coarsest level's an expanded view of its
+            ``(B, D, 1, 1)`` planes); ``None`` where the volumes are not kept.
+    """
+
+    depth: Tensor
+    prob: Tensor | None
+    hypotheses: Tensor | None
 
 
 class FeatureNet(nn.Module):
@@ -352,6 +391,53 @@ class CostRegularizer(nn.Module):
         del c0
         logits = _conv3d(self.prob0, c6, self.prob0.weight, self.prob0.bias, permuted).squeeze(1)
         return logits.permute(0, 3, 1, 2).contiguous() if permuted else logits
+
+
+class SourceWarps:
+    """The source views' features of one level warped onto the reference's depth hypotheses, whole or by pieces.
+
+    ``hypotheses`` ``(B, D)`` are fronto-parallel planes (homography warps,
+    :func:`~mvsself.geometry.warping.warp_by_homography`), ``(B, D, h, w)`` per-pixel depths (projection,
+    :func:`~mvsself.geometry.warping.warp_by_depth`). ``feats``: the ``V`` views' features ``(B, C, h, w)``, view 0
+    the reference; ``K`` ``(B, V, 3, 3)`` and ``K_ref_inv`` the inverse of ``K[:, 0]``; ``src_T_ref``
+    ``(B, V - 1, 4, 4)``. The reference camera of the rows a piece starts at, and its inverse, are computed once for
+    all sources and hypotheses.
+    """
+
+    def __init__(
+        self,
+        feats: Sequence[Tensor],
+        K: Tensor,
+        K_ref_inv: Tensor,
+        src_T_ref: Tensor,
+        hypotheses: Tensor,
+        *,
+        reference_compat: bool = False,
+    ) -> None:
+        self.feats, self.K, self.src_T_ref, self.hypotheses = feats, K, src_T_ref, hypotheses
+        self.planes = hypotheses.dim() == 2
+        self.reference_compat = reference_compat
+        self.height, self.width = feats[0].shape[-2:]
+        self._reference_cameras = {0: (K[:, 0], K_ref_inv)}  # first row -> (K, inverse) of the rows from there
+
+    def reference_camera(self, first_row: int) -> tuple[Tensor, Tensor]:
+        """The intrinsics ``(B, 3, 3)`` of the reference's rows from ``first_row`` on, and their inverse."""
+        if first_row not in self._reference_cameras:
+            K_rows = crop_intrinsics(self.K[:, 0], 0, first_row)
+            self._reference_cameras[first_row] = (K_rows, torch.linalg.inv(K_rows))
+        return self._reference_cameras[first_row]
+
+    def __call__(self, i: int, d0: int = 0, d1: int | None = None, r0: int = 0, r1: int | None = None) -> Tensor:
+        """Source ``i``'s (1-based) features for hypotheses ``d0:d1`` and reference rows ``r0:r1``:
+        ``(B, C, d1 - d0, r1 - r0, w)`` (the :func:`variance_cost_pieces` ``warp_piece`` protocol)."""
+        K_ref, K_ref_inv = self.reference_camera(r0)
+        camera = (self.feats[i], K_ref, self.K[:, i], self.src_T_ref[:, i - 1])
+        if self.planes:
+            rows = (self.height if r1 is None else r1) - r0
+            depths = self.hypotheses[:, d0:d1]
+            return warp_by_homography(*camera, depths, rows, self.width, self.reference_compat, K_ref_inv)
+        depths = self.hypotheses[:, d0:d1, r0:r1]
+        return warp_by_depth(*camera, depths, self.reference_compat, K_ref_inv)
 
 
 def variance_cost(
@@ -618,41 +704,32 @@ class CVPMVSNet(nn.Module):
         return feats
 
     def _cost_volume(
-        self, feats: list[Tensor], K: Tensor, K_ref_inv: Tensor, src_T_ref: Tensor, hypo: Tensor, planes: bool
+        self,
+        images: Tensor,
+        features: Sequence[Tensor] | None,
+        K: Tensor,
+        K_ref_inv: Tensor,
+        src_T_ref: Tensor,
+        hypo: Tensor,
     ) -> Tensor:
         """Variance cost ``(B, C, D, h, w)`` of one level.
 
-        ``feats``: the ``V`` views' features ``(B, C, h, w)``; ``K`` ``(B, V, 3, 3)`` for this level and
-        ``K_ref_inv`` the inverse of its reference view's; ``hypo``: plane depths ``(B, D)`` (``planes=True``,
-        homography warps) or per-pixel depths ``(B, D, h, w)`` (projection warps), without gradient. Without
-        autograd the volume is built from pieces (see :func:`variance_cost_pieces`); the reference camera of
-        the rows a piece starts at, and its inverse, are computed once for all sources and hypotheses.
+        ``images`` ``(B, V, 3, h, w)``, or their ``features`` (``V`` tensors ``(B, C, h, w)``), which are then not
+        computed; ``K`` ``(B, V, 3, 3)`` for this level and ``K_ref_inv`` the inverse of its reference view's;
+        ``hypo``: plane depths ``(B, D)`` or per-pixel depths ``(B, D, h, w)``, without gradient (see
+        :class:`SourceWarps`). Without autograd the volume is built from pieces (see :func:`variance_cost_pieces`).
         """
+        feats = self._features(images) if features is None else features
         compat = self.reference_compat
         fmt = torch.channels_last_3d if self.fast_kernels else torch.contiguous_format
-        h, w = feats[0].shape[-2:]
         # The warped volumes come out of grid_sample as contiguous NCDHW: match that layout.
         ref = feats[0].contiguous().unsqueeze(2)
-
-        ref_cameras = {0: (K[:, 0], K_ref_inv)}  # first row -> (K, inverse) of the reference's rows from there
-
-        def warp(i: int, d0: int = 0, d1: int | None = None, r0: int = 0, r1: int | None = None) -> Tensor:
-            if r0 not in ref_cameras:
-                K_rows = crop_intrinsics(K[:, 0], 0, r0)  # rows r0: of the reference
-                ref_cameras[r0] = (K_rows, torch.linalg.inv(K_rows))
-            K_ref, K_inv = ref_cameras[r0]
-            if planes:
-                rows = (h if r1 is None else r1) - r0
-                return warp_by_homography(
-                    feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1], rows, w, compat, K_inv
-                )
-            return warp_by_depth(feats[i], K_ref, K[:, i], src_T_ref[:, i - 1], hypo[:, d0:d1, r0:r1], compat, K_inv)
-
+        warps = SourceWarps(feats, K, K_ref_inv, src_T_ref, hypo, reference_compat=compat)
         if torch.is_grad_enabled():
-            warped = (warp(i) for i in range(1, len(feats)))
-            return variance_cost(ref, warped, reference_compat=compat, memory_format=fmt)
+            whole = (warps(i) for i in range(1, len(feats)))
+            return variance_cost(ref, whole, reference_compat=compat, memory_format=fmt)
         return variance_cost_pieces(
-            ref, len(feats) - 1, hypo.shape[1], warp, reference_compat=compat, memory_format=fmt
+            ref, len(feats) - 1, hypo.shape[1], warps, reference_compat=compat, memory_format=fmt
         )
 
     def _regularize(self, cost: Tensor) -> Tensor:
@@ -711,46 +788,60 @@ class CVPMVSNet(nn.Module):
         Ks = [level_intrinsics(intrinsics, level, reference_compat=self.reference_compat) for level in range(L)]
         src_T_ref = relative_pose(extrinsics[:, :1], extrinsics[:, 1:])  # (B, N, 4, 4)
 
-        depths: list[Tensor] = []
-        probs: list[Tensor] = []
-        hypos: list[Tensor] = []
-        depth = prob = None
-        for level in range(L - 1, -1, -1):  # coarsest first
-            K = Ks[level]
-            K_ref_inv = torch.linalg.inv(K[:, 0])  # once a level: every warp and the hypotheses' spacing use it
-            feats = self._features(pyramid[level]) if features is None else list(features[level])
-            h, w = feats[0].shape[-2:]
-            if level == L - 1:
-                hypo, cost = self._coarse_level(feats, K, K_ref_inv, src_T_ref, depth_min, depth_max)
-            else:
-                hypo, cost = self._residual_level(feats, K, K_ref_inv, src_T_ref, depth, depth_min, depth_max)
-            del feats
-            logits = self._regularize(cost)
-            del cost
-            prob = torch.softmax(logits, dim=1)
-            del logits
-            depth = expected_depth(prob, hypo)
-            depths.append(depth)
-            if keep:
-                probs.append(prob)
-                hypos.append(hypo.expand(B, -1, h, w))
-            elif level:
-                prob = None
-        confidence = photometric_confidence(prob)
-
-        # Back to level-0-first order and to the input size (the top-left part of every level).
-        def crop(t: Tensor, level: int) -> Tensor:
-            return t[..., : math.ceil(H / 2**level), : math.ceil(W / 2**level)]
-
-        levels = range(L)
-        return CVPMVSNetOutput(
-            depths=[crop(t, lv) for t, lv in zip(reversed(depths), levels, strict=True)],
-            confidence=crop(confidence, 0),
-            prob_volumes=[crop(t, lv) for t, lv in zip(reversed(probs), levels, strict=True)] if keep else [],
-            hypotheses=[crop(t, lv) for t, lv in zip(reversed(hypos), levels, strict=True)] if keep else [],
+        estimates: list[LevelEstimate] = []  # coarsest first
+        for level in range(L - 1, -1, -1):
+            estimates.append(
+                self._level(
+                    pyramid[level],
+                    None if features is None else features[level],
+                    Ks[level],
+                    src_T_ref,
+                    estimates[-1].depth if estimates else None,
+                    depth_min,
+                    depth_max,
+                    keep_volumes=keep or level == 0,  # the finest probabilities give the confidence
+                )
+            )
+        finest_first = estimates[::-1]
+        padded = CVPMVSNetOutput(
+            depths=[e.depth for e in finest_first],
+            confidence=photometric_confidence(finest_first[0].prob),
+            prob_volumes=[e.prob for e in finest_first] if keep else [],
+            hypotheses=[e.hypotheses for e in finest_first] if keep else [],
             intrinsics=Ks,
-            images=[crop(p, lv) for p, lv in zip(pyramid, levels, strict=True)],
+            images=pyramid,
         )
+        return padded.cropped(H, W)
+
+    def _level(
+        self,
+        images: Tensor,
+        features: Sequence[Tensor] | None,
+        K: Tensor,
+        src_T_ref: Tensor,
+        coarser_depth: Tensor | None,
+        depth_min: Tensor,
+        depth_max: Tensor,
+        keep_volumes: bool,
+    ) -> LevelEstimate:
+        """One pyramid level of :meth:`forward`: ``images`` ``(B, V, 3, h, w)`` (or their ``features``, per view),
+        ``K`` ``(B, V, 3, 3)`` for ``h x w`` pixels. The coarsest level (``coarser_depth=None``) sweeps planes, every
+        finer one refines the coarser level's depth ``(B, h / 2, w / 2)``."""
+        K_ref_inv = torch.linalg.inv(K[:, 0])  # once a level: every warp and the hypotheses' spacing use it
+        if coarser_depth is None:
+            sampled = self._plane_depths(depth_min, depth_max)  # (B, D), no gradient
+            hypo = sampled[:, :, None, None]
+        else:
+            hypo = self._residual_depths(coarser_depth, K, K_ref_inv, src_T_ref, depth_min, depth_max)
+            sampled = hypo.detach()  # the sampling coordinates carry no gradient
+        # Nested calls, so that the features, the cost volume and the logits are freed as soon as they are used.
+        prob = torch.softmax(
+            self._regularize(self._cost_volume(images, features, K, K_ref_inv, src_T_ref, sampled)), dim=1
+        )
+        depth = expected_depth(prob, hypo)
+        if not keep_volumes:
+            return LevelEstimate(depth, None, None)
+        return LevelEstimate(depth, prob, hypo.expand(-1, -1, *prob.shape[-2:]))
 
     def view_features(self, images: Tensor, n_levels: int | None = None) -> list[list[Tensor]]:
         """The 2D features of ``images`` ``(B, V, 3, H, W)`` that :meth:`forward` computes: per level
@@ -779,41 +870,30 @@ class CVPMVSNet(nn.Module):
             pyramid.append(x.view(B, V, 3, *x.shape[-2:]))
         return pyramid
 
-    def _coarse_level(
-        self,
-        feats: list[Tensor],
-        K: Tensor,
-        K_ref_inv: Tensor,
-        src_T_ref: Tensor,
-        depth_min: Tensor,
-        depth_max: Tensor,
-    ) -> tuple[Tensor, Tensor]:
-        """The coarsest level's hypotheses ``(B, D, 1, 1)``: ``n_planes`` fronto-parallel planes across each
-        sample's depth range; and their cost volume."""
+    def _plane_depths(self, depth_min: Tensor, depth_max: Tensor) -> Tensor:
+        """The coarsest level's hypotheses ``(B, D)``: ``n_planes`` fronto-parallel planes across each sample's depth
+        range, without gradient."""
         if self.reference_compat:  # the reference sweeps every sample of a batch over the first one's range
             B = depth_min.shape[0]
             depth_min, depth_max = depth_min[:1].expand(B), depth_max[:1].expand(B)
-        planes = plane_sweep_depths(depth_min, depth_max, self.n_planes).detach()  # (B, D)
-        return planes[:, :, None, None], self._cost_volume(feats, K, K_ref_inv, src_T_ref, planes, planes=True)
+        return plane_sweep_depths(depth_min, depth_max, self.n_planes).detach()
 
-    def _residual_level(
+    def _residual_depths(
         self,
-        feats: list[Tensor],
+        coarser_depth: Tensor,
         K: Tensor,
         K_ref_inv: Tensor,
         src_T_ref: Tensor,
-        coarser_depth: Tensor,
         depth_min: Tensor,
         depth_max: Tensor,
-    ) -> tuple[Tensor, Tensor]:
+    ) -> Tensor:
         """A finer level's hypotheses ``(B, n_residual, h, w)``: offsets around the coarser level's depth,
         upsampled, spaced by the depth change that moves its projection ``pixel_interval`` pixels in the
-        sources; and their cost volume."""
+        sources. Differentiable in ``coarser_depth``."""
         depth_up = self._upsample(coarser_depth)
         with torch.no_grad():
             delta = self._residual_interval(depth_up.detach(), K, K_ref_inv, src_T_ref, depth_min, depth_max)
-        hypo = residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)
-        return hypo, self._cost_volume(feats, K, K_ref_inv, src_T_ref, hypo.detach(), planes=False)
+        return residual_hypotheses(depth_up, delta, self.n_residual, self.centred_residuals)
 
     def _residual_interval(
         self, depth: Tensor, K: Tensor, K_ref_inv: Tensor, src_T_ref: Tensor, depth_min: Tensor, depth_max: Tensor
