@@ -28,8 +28,9 @@ images by 255 (no mean/std normalisation), so no further normalisation is applie
 Image sizes: the U-Net halves and doubles every level once, so each level must have even sizes,
 i.e. the input must be divisible by ``2 ** n_levels``. Other sizes are padded at the bottom and
 right (``pad_mode``, replicate by default; the top-left origin and therefore ``K`` are unchanged)
-and every output is cropped back: level ``l`` has ``ceil(H / 2**l) x ceil(W / 2**l)`` pixels, level
-0 exactly the input size. (The reference instead crops DTU's 1200 rows to 1184 in its loader.)
+and every output is cropped back (:meth:`CVPMVSNetOutput.cropped`): level ``l`` has
+``ceil(H / 2**l) x ceil(W / 2**l)`` pixels, level 0 exactly the input size. (The reference instead crops
+DTU's 1200 rows to 1184 in its loader.)
 
 ``reference_compat=True`` reproduces the reference code's numerics, defects included:
 
