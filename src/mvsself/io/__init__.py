@@ -7,7 +7,7 @@ from mvsself.io.errors import MVSFormatError
 from mvsself.io.images import image_size, read_image, read_mask, write_image
 from mvsself.io.pairs import Pairs, check_pair_views, read_pair_file, write_pair_file
 from mvsself.io.pfm import read_pfm, write_pfm
-from mvsself.io.ply import PointCloud, read_ply, write_ply
+from mvsself.io.ply import PointCloud, ply_vertex_count, read_ply, write_ply
 
 __all__ = [
     "LockBusyError",
@@ -20,6 +20,7 @@ __all__ = [
     "check_pair_views",
     "exclusive_lock",
     "image_size",
+    "ply_vertex_count",
     "read_cam_file",
     "read_image",
     "read_mask",

@@ -114,6 +114,17 @@ def read_ply(path: str | Path) -> PointCloud:
     return PointCloud(points, colors, normals)
 
 
+def ply_vertex_count(path: str | Path) -> int:
+    """The vertex count a PLY file's header declares (0 without a vertex element), its data unread."""
+    with open(path, "rb") as f:
+        for line in f:
+            if line.startswith(b"element vertex"):
+                return int(line.split()[2])
+            if line.startswith(b"end_header"):
+                break
+    return 0
+
+
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
     n = len(cloud.points)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]

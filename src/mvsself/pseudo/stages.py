@@ -1,33 +1,44 @@
 """The stages of a pseudo-label round, each from files to files (paper sec. 3.3, Algorithm 1).
 
 infer (HRR or LRI) -> filter (r_max, n_min) -> fuse (world points) -> surface (Screened
-Poisson) -> labels (ray-cast into every view at training resolution). Every stage writes into
-its own folder through :class:`~mvsself.pseudo.manifest.StageDir`, one atomically written file
-per item, so a killed round resumes where it stopped. File names, per scene ``S``::
-
-    infer/S/{view:08d}_depth.pfm  _conf.pfm  _cam.txt   depth, confidence and the camera they were inferred with
-    filter/S/{view:08d}.pfm                            fused depths (0 = filtered out)
-    fuse/S.ply                                         points, colours, normals
-    surface/S.ply                                      triangle mesh (absent when the scene was skipped)
-    labels/S/{view:08d}.pfm                            pseudo labels at training resolution (0 = no label)
+Poisson) -> labels (ray-cast into every view at training resolution). Each stage is a
+:class:`~mvsself.pseudo.runner.Stage` over the files of a :class:`~mvsself.pseudo.layout.RoundLayout`,
+run by :func:`~mvsself.pseudo.runner.run_stage`; every item's files are written atomically, so a
+killed round resumes where it stopped.
 """
 
 from __future__ import annotations
 
+import hashlib
+import itertools
 import logging
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass
+from enum import StrEnum
 from pathlib import Path
+from typing import ClassVar, Protocol
 
 import numpy as np
 import torch
 
 from mvsself.data.dataset import MVSDataset, pseudo_label_path
 from mvsself.data.transforms import resize_depth, resize_image
-from mvsself.io import atomic_write, read_cam_file, read_image, read_pfm, write_cam_file, write_pfm, write_ply
-from mvsself.io.ply import read_ply
+from mvsself.eval.label_metrics import LabelledView, label_quality
+from mvsself.io import (
+    atomic_write,
+    ply_vertex_count,
+    read_cam_file,
+    read_image,
+    read_pfm,
+    read_ply,
+    write_cam_file,
+    write_pfm,
+    write_ply,
+)
 from mvsself.models.batch import predict_views
-from mvsself.recon.filter import ConsistencyFilter
+from mvsself.pseudo.layout import RoundLayout
+from mvsself.pseudo.runner import Stage
+from mvsself.recon.filter import DepthMaps, FusedView, Pairs
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
 from mvsself.recon.render import RaycastScene
@@ -37,97 +48,25 @@ from mvsself.types import Camera, Scene
 log = logging.getLogger(__name__)
 
 
-def inferred_paths(folder: Path, scene: str, view: int) -> tuple[Path, Path, Path]:
-    base = Path(folder) / scene / f"{view:08d}"
-    return Path(f"{base}_depth.pfm"), Path(f"{base}_conf.pfm"), Path(f"{base}_cam.txt")
+@dataclass(frozen=True)
+class Inference:
+    """HRR: ``image_set="hr"`` (or a larger ``image_size``) with more levels; LRI: the training images.
 
-
-def infer_depths(
-    net: torch.nn.Module,
-    dataset: MVSDataset,
-    out_dir: Path,
-    n_levels: int | None,
-    autocast: str | None = None,
-    progress: bool = True,
-    indices: Sequence[int] | None = None,
-    num_workers: int | None = None,
-) -> dict:
-    """Depth, confidence and camera of every reference view of ``dataset`` (one light each), or of its ``indices``;
-    ``num_workers`` image-loading processes (``None``: :func:`~mvsself.models.batch.loader_workers`)."""
-    indices = range(len(dataset.keys)) if indices is None else indices
-    todo = [i for i in indices if not _inferred(out_dir, dataset, i)]
-    desc = f"infer {len(todo)} views"
-    for sample, out in predict_views(net, dataset, todo, n_levels, autocast, progress, desc, num_workers=num_workers):
-        depth_path, conf_path, cam_path = inferred_paths(out_dir, sample["scene"], int(sample["view_ids"][0]))
-        if not torch.isfinite(out.depth).all():
-            raise FloatingPointError(
-                f"{sample['scene']} view {int(sample['view_ids'][0])}: the network gave non-finite depths; "
-                "no pseudo label is written from them"
-            )
-        height, width = out.depth.shape[-2:]
-        depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
-        K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()
-        camera = Camera(K, cam_T_world, depth_min, (depth_max - depth_min) / 192, 192, depth_max, (width, height))
-        write_cam_file(cam_path, camera)
-        write_pfm(conf_path, out.confidence[0].float().cpu().numpy())
-        write_pfm(depth_path, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
-    return {"views": len(indices), "inferred": len(todo)}
-
-
-def _inferred(out_dir: Path, dataset: MVSDataset, i: int) -> bool:
-    key = dataset.keys[i]
-    return inferred_paths(out_dir, dataset.scenes[key.scene].name, key.ref_view)[0].is_file()
-
-
-def _load_inferred(folder: Path, scene: str, view: int) -> tuple[np.ndarray, np.ndarray, Camera]:
-    depth_path, conf_path, cam_path = inferred_paths(folder, scene, view)
-    return read_pfm(depth_path), read_pfm(conf_path), read_cam_file(cam_path)
-
-
-def filter_depths(
-    scene: Scene,
-    infer_dir: Path,
-    out_dir: Path,
-    params: ConsistencyFilter | None,
-    device: torch.device,
-    views: Sequence[int] | None = None,
-) -> dict:
-    """Fused depths (0 = filtered out) of every view of ``scene`` or of ``views`` (``params=None``: keep all).
-
-    Reads the inferred maps of those views and of their neighbours only: a view's result is the
-    same whichever others are filtered with it -- except with ``params.unique``, where a view
-    depends on the views before it, so the whole scene is fused (in view order) and ``views`` is ignored.
+    ``n_levels=None`` adds ``round(log2(inference width / training width))`` levels to the
+    network's training levels (2 at 160x128 -> 5 at 1600x1200, as the paper). ``light=None``
+    uses the first test light of the data.
     """
-    every = sorted(scene.pairs)
-    unique = params is not None and params.unique
-    views = every if views is None or unique else list(views)
-    path = lambda v: out_dir / scene.name / f"{v:08d}.pfm"  # noqa: E731
-    todo = [v for v in views if not path(v).is_file()]
-    needed = set(every if unique and todo else todo)
-    if params is not None:
-        for v in list(needed):
-            needed.update(params.neighbours(scene.pairs, v, every))
-    maps = {}
-    for v in sorted(needed):
-        depth, confidence, camera = _load_inferred(infer_dir, scene.name, v)
-        maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
-    if params is None:
-        fused = {v: np.where(maps[v][0] > 0, maps[v][0], 0).astype(np.float32) for v in todo}
-    elif todo:
-        results = params.fuse_scene(maps, scene.pairs, device, every if unique else todo)
-        fused = {v: results[v].depth for v in todo}
-    else:
-        fused = {}
-    kept_pixels = total = 0
-    for v in views:
-        if v in fused:
-            write_pfm(path(v), fused[v])
-            kept = fused[v] > 0
-        else:
-            kept = read_pfm(path(v)) > 0
-        kept_pixels += int(kept.sum())
-        total += kept.size
-    return {"kept": kept_pixels, "pixels": total}
+
+    image_set: str = "hr"
+    image_size: Sequence[int] | None = None
+    n_levels: int | None = None
+    n_src_views: int = 4
+    light: int | None = None
+    # conv_autocast while inferring (null: the model's own; "auto": bf16 where the CPU has it natively)
+    autocast: str | None = None
+    # processes loading the images while the network runs (null: models.batch.loader_workers, none on the CPU);
+    # not a parameter of the stage's results
+    num_workers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -139,68 +78,335 @@ class Fusion:
     voxel_size: float | None = None
 
 
-def fuse_scene(
-    scene: Scene, infer_dir: Path, filter_dir: Path, out_path: Path, fusion: Fusion, image_set: str, light: int
-) -> dict:
-    """One world-space cloud of ``scene`` from its filtered depth maps, coloured by its images."""
+class DepthFilter(Protocol):
+    """What the filter stage asks of its filter (:class:`~mvsself.recon.filter.ConsistencyFilter`, :class:`KeepAll`);
+    ``dataclasses.asdict`` of it is the stage's manifest parameters."""
 
-    def views():
+    unique: bool
+
+    def neighbours(self, pairs: Pairs, view: int, available) -> list[int]: ...
+
+    def fuse_scene(
+        self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Sequence[int] | None = None
+    ) -> dict[int, FusedView]: ...
+
+
+@dataclass(frozen=True)
+class KeepAll:
+    """Filtering off: every inferred depth above 0 is kept as it is, whatever the other views say."""
+
+    # the one field: asdict gives {"off": True}, the manifest parameters of every round made with filtering off
+    off: bool = True
+    unique: ClassVar[bool] = False
+
+    def neighbours(self, pairs: Pairs, view: int, available) -> list[int]:
+        return []
+
+    def fuse_scene(
+        self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Sequence[int] | None = None
+    ) -> dict[int, FusedView]:
+        kept = {v: maps[v][0] > 0 for v in sorted(maps if views is None else views)}
+        return {v: FusedView(np.where(keep, maps[v][0], 0).astype(np.float32), keep) for v, keep in kept.items()}
+
+
+class LabelSource(StrEnum):
+    """Where a scene's labels come from."""
+
+    MESH = "mesh"  # its surface ray-cast into each view (no surface or outside the depth range: no label)
+    FILTERED = "filtered"  # without MLF: its filtered depths resampled to the training size
+    PREVIOUS = "previous"  # MLF found no surface: the previous round's labels, else none
+
+
+def weights_fingerprint(net: torch.nn.Module) -> str:
+    digest = hashlib.sha256()
+    for name, tensor in sorted(net.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def unwritten(paths: Sequence[Path]) -> list[Path]:
+    """Those of an item's ``paths`` still to write: an item of several files that was stopped part way
+    keeps the files it finished (each was written atomically)."""
+    return [p for p in paths if not p.is_file()]
+
+
+@dataclass(frozen=True, eq=False)
+class InferStage(Stage[int, None]):
+    """The network's depth, confidence and camera for every reference view of ``dataset`` (HRR or LRI)."""
+
+    name: ClassVar[str] = RoundLayout.INFER
+    folder: ClassVar[str] = RoundLayout.INFER
+    unit: ClassVar[str] = "views"
+
+    layout: RoundLayout
+    net: torch.nn.Module
+    dataset: MVSDataset  # the training views at the inference size, one light
+    inference: Inference
+    light: int
+    n_levels: int
+
+    def params(self) -> dict:
+        params = {k: v for k, v in asdict(self.inference).items() if k != "num_workers"}
+        return {**params, "light": self.light, "n_levels": self.n_levels}
+
+    def inputs(self) -> dict:
+        return {"weights": weights_fingerprint(self.net), "scenes": [s.name for s in self.dataset.scenes]}
+
+    def items(self) -> list[int]:
+        return list(range(len(self.dataset)))
+
+    def outputs(self, item: int) -> list[Path]:
+        key = self.dataset.keys[item]
+        return list(self.layout.inferred(self.dataset.scenes[key.scene].name, key.ref_view))
+
+    def run(self, items: Sequence[int]) -> Iterator[None]:
+        workers = self.inference.num_workers
+        predictions = predict_views(
+            self.net, self.dataset, items, self.n_levels, self.inference.autocast, progress=False, num_workers=workers
+        )
+        for sample, out in predictions:
+            scene, view = sample["scene"], int(sample["view_ids"][0])
+            if not torch.isfinite(out.depth).all():
+                raise FloatingPointError(
+                    f"{scene} view {view}: the network gave non-finite depths; no pseudo label is written from them"
+                )
+            height, width = out.depth.shape[-2:]
+            depth_min, depth_max = float(sample["depth_min"]), float(sample["depth_max"])
+            K, cam_T_world = sample["intrinsics"][0].double().numpy(), sample["extrinsics"][0].double().numpy()
+            camera = Camera(K, cam_T_world, depth_min, (depth_max - depth_min) / 192, 192, depth_max, (width, height))
+            files = self.layout.inferred(scene, view)
+            write_cam_file(files.camera, camera)
+            write_pfm(files.confidence, out.confidence[0].float().cpu().numpy())
+            write_pfm(files.depth, out.depth[0].float().cpu().numpy())  # last: its presence marks the view done
+            yield None
+
+    def summarise(self, results: list[None]) -> dict:
+        return {"views": len(self.items()), "inferred": len(results)}
+
+
+@dataclass(frozen=True, eq=False)
+class FilterStage(Stage[tuple[int, int | None], None]):
+    """Multi-view consistency: each depth kept (and averaged) where enough neighbours agree. An item is
+    ``(scene index, view)``, or ``(scene index, None)`` for a whole scene when a view depends on those
+    before it (``consistency.unique``: the scene is fused in view order)."""
+
+    name: ClassVar[str] = RoundLayout.FILTER
+    folder: ClassVar[str] = RoundLayout.FILTER
+    unit: ClassVar[str] = "views"
+
+    layout: RoundLayout
+    scenes: list[Scene]
+    consistency: DepthFilter
+    device: torch.device
+    infer: InferStage
+
+    def params(self) -> dict:
+        return asdict(self.consistency)
+
+    def inputs(self) -> dict:
+        return {"infer": self.infer.fingerprint}
+
+    def items(self) -> list[tuple[int, int | None]]:
+        if self.consistency.unique:
+            return [(i, None) for i in range(len(self.scenes))]
+        return [(i, v) for i, scene in enumerate(self.scenes) for v in sorted(scene.pairs)]
+
+    def outputs(self, item: tuple[int, int | None]) -> list[Path]:
+        i, view = item
+        scene = self.scenes[i]
+        return [self.layout.filtered(scene.name, v) for v in (sorted(scene.pairs) if view is None else [view])]
+
+    def run(self, items: Sequence[tuple[int, int | None]]) -> Iterator[None]:
+        """A scene's items together: its maps and their neighbours' are read once."""
+        for i, group in itertools.groupby(items, key=lambda item: item[0]):
+            group = list(group)
+            self._filter(self.scenes[i], [v for _, v in group if v is not None])
+            yield from (None for _ in group)
+
+    def _filter(self, scene: Scene, views: list[int]) -> None:
+        """``views`` of ``scene`` from the inferred maps of those views and of their neighbours only: a view's
+        result is the same whichever others are filtered with it -- except with ``unique``, where the whole
+        scene is fused in view order and its files not yet written are written."""
+        every = sorted(scene.pairs)
+        unique = self.consistency.unique
+        todo = [v for v in every if unwritten([self.layout.filtered(scene.name, v)])] if unique else views
+        needed = set(every if unique else todo)
+        for v in list(needed):
+            needed.update(self.consistency.neighbours(scene.pairs, v, every))
+        maps = {}
+        for v in sorted(needed):
+            files = self.layout.inferred(scene.name, v)
+            depth, confidence, camera = read_pfm(files.depth), read_pfm(files.confidence), read_cam_file(files.camera)
+            maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
+        fused = self.consistency.fuse_scene(maps, scene.pairs, self.device, every if unique else todo)
+        for v in todo:
+            write_pfm(self.layout.filtered(scene.name, v), fused[v].depth)
+
+    def summarise(self, results: list[None]) -> dict:
+        kept = pixels = 0
+        for scene in self.scenes:
+            for v in sorted(scene.pairs):
+                depth = read_pfm(self.layout.filtered(scene.name, v))
+                kept, pixels = kept + int((depth > 0).sum()), pixels + depth.size
+        return {"kept_fraction": kept / max(pixels, 1)}
+
+
+@dataclass(frozen=True, eq=False)
+class FuseStage(Stage[Scene, None]):
+    """One world cloud per scene from its filtered depths, coloured by its images (MLF's input)."""
+
+    name: ClassVar[str] = RoundLayout.FUSE
+    folder: ClassVar[str] = RoundLayout.FUSE
+    unit: ClassVar[str] = "scenes"
+
+    layout: RoundLayout
+    scenes: list[Scene]
+    fusion: Fusion
+    image_set: str  # the images the depths were inferred from, for the colours
+    light: int
+    filter: FilterStage
+
+    def params(self) -> dict:
+        return asdict(self.fusion)
+
+    def inputs(self) -> dict:
+        return {"filter": self.filter.fingerprint}
+
+    def items(self) -> list[Scene]:
+        return self.scenes
+
+    def outputs(self, scene: Scene) -> list[Path]:
+        return [self.layout.cloud(scene.name)]
+
+    def run_item(self, scene: Scene) -> None:
+        def views():
+            for v in sorted(scene.pairs):
+                depth = read_pfm(self.layout.filtered(scene.name, v))
+                camera = read_cam_file(self.layout.inferred(scene.name, v).camera)
+                images = scene.views[v].hr_images if self.image_set == "hr" else scene.views[v].images
+                image = resize_image(read_image(images[self.light]), (depth.shape[1], depth.shape[0]))
+                yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
+
+        write_ply(
+            self.layout.cloud(scene.name), fuse_points(views, knn=self.fusion.knn, voxel_size=self.fusion.voxel_size)
+        )
+
+    def summarise(self, results: list[None]) -> dict:
+        return {"points": sum(ply_vertex_count(self.layout.cloud(scene.name)) for scene in self.scenes)}
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceStage(Stage[Scene, dict]):
+    """Screened Poisson per scene; a scene whose cloud is too small is skipped (it keeps its labels)."""
+
+    name: ClassVar[str] = RoundLayout.SURFACE
+    folder: ClassVar[str] = RoundLayout.SURFACE
+    unit: ClassVar[str] = "scenes"
+
+    layout: RoundLayout
+    scenes: list[Scene]
+    surface: PoissonSurface
+    fuse: FuseStage
+
+    def params(self) -> dict:
+        return asdict(self.surface)
+
+    def inputs(self) -> dict:
+        return {"fuse": self.fuse.fingerprint}
+
+    def items(self) -> list[Scene]:
+        return self.scenes
+
+    def outputs(self, scene: Scene) -> list[Path]:
+        return [self.layout.mesh(scene.name)]
+
+    def run_item(self, scene: Scene) -> dict:
+        """``{}``, or ``{scene name: why}`` for a skipped scene (no mesh: it is tried again on a rerun)."""
+        try:
+            mesh = self.surface(read_ply(self.layout.cloud(scene.name)))
+        except EmptyCloudError as error:
+            log.warning("%s: no surface (%s); this scene keeps its previous labels", scene.name, error)
+            return {scene.name: str(error)}
+        write_mesh(self.layout.mesh(scene.name), mesh)
+        return {}
+
+    def summarise(self, results: list[dict]) -> dict:
+        skipped = {name: why for result in results for name, why in result.items()}
+        return {"skipped": {s.name: skipped[s.name] for s in self.scenes if s.name in skipped}}
+
+
+@dataclass(frozen=True, eq=False)
+class LabelStage(Stage[Scene, None]):
+    """The labels at the training size of every view (:class:`LabelSource`), and their quality against
+    ground truth where it exists."""
+
+    name: ClassVar[str] = "render"
+    folder: ClassVar[str] = RoundLayout.LABELS
+    unit: ClassVar[str] = "scenes"
+
+    layout: RoundLayout
+    scenes: list[Scene]
+    cameras: dict[str, dict[int, Camera]]  # the training cameras (the labels' size) per scene
+    training_size: tuple[int, int] | None
+    previous_labels: Path | None  # the labels a scene without surface keeps
+    upstream: SurfaceStage | FilterStage  # MLF: the surfaces; without: the filtered depths
+    thresholds: tuple[float, ...]  # of the label quality
+
+    @property
+    def mlf(self) -> bool:
+        return isinstance(self.upstream, SurfaceStage)
+
+    def params(self) -> dict:
+        return {"mlf": self.mlf, "training_size": self.training_size}
+
+    def inputs(self) -> dict:
+        return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
+
+    def items(self) -> list[Scene]:
+        return self.scenes
+
+    def outputs(self, scene: Scene) -> list[Path]:
+        return [self.layout.label(scene.name, v) for v in sorted(scene.pairs)]
+
+    def source(self, scene: Scene) -> LabelSource:
+        if not self.mlf:
+            return LabelSource.FILTERED
+        return LabelSource.MESH if self.layout.mesh(scene.name).is_file() else LabelSource.PREVIOUS
+
+    def run_item(self, scene: Scene) -> None:
+        source = self.source(scene)
+        raycaster = RaycastScene([read_mesh(self.layout.mesh(scene.name))]) if source is LabelSource.MESH else None
         for v in sorted(scene.pairs):
-            depth = read_pfm(filter_dir / scene.name / f"{v:08d}.pfm")
-            camera = read_cam_file(inferred_paths(infer_dir, scene.name, v)[2])
-            images = scene.views[v].hr_images if image_set == "hr" else scene.views[v].images
-            image = resize_image(read_image(images[light]), (depth.shape[1], depth.shape[0]))
-            yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
-
-    cloud = fuse_points(views, knn=fusion.knn, voxel_size=fusion.voxel_size)
-    write_ply(out_path, cloud)
-    return {"points": len(cloud.points)}
-
-
-def surface_scene(cloud_path: Path, out_path: Path, poisson: PoissonSurface) -> dict:
-    """Screened Poisson mesh of one scene; a cloud too small for a surface skips the scene."""
-    try:
-        mesh = poisson(read_ply(cloud_path))
-    except EmptyCloudError as error:
-        log.warning("%s: no surface (%s); this scene keeps its previous labels", cloud_path.stem, error)
-        return {"skipped": str(error)}
-    write_mesh(out_path, mesh)
-    return {"vertices": len(mesh.vertices), "triangles": len(mesh.triangles)}
-
-
-def label_scene(
-    scene: Scene,
-    cameras: dict[int, Camera],
-    out_dir: Path,
-    mesh_path: Path | None,
-    filter_dir: Path,
-    previous_labels: Path | None,
-) -> dict:
-    """Pseudo labels of every view of ``scene`` at its training ``cameras``' sizes.
-
-    From the mesh when there is one (ray cast; no surface or outside the view's depth range =
-    no label); without MLF (``mesh_path=None``) the filtered depths resampled to the training
-    size; for a skipped scene the previous round's labels, else none.
-    """
-    raycaster = RaycastScene([read_mesh(mesh_path)]) if mesh_path is not None and mesh_path.is_file() else None
-    source = "mesh" if raycaster else "filtered" if mesh_path is None else "previous"
-    for v in sorted(scene.pairs):
-        path = pseudo_label_path(out_dir, scene.name, v)
-        if path.is_file():
-            continue
-        camera = cameras[v]
-        width, height = camera.image_size
-        if raycaster is not None:
-            depth_range = (camera.depth_min, camera.depth_max())
-            label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
-        elif source == "filtered":
-            label = resize_depth(read_pfm(filter_dir / scene.name / f"{v:08d}.pfm"), (width, height))
-        else:
-            previous = pseudo_label_path(previous_labels, scene.name, v) if previous_labels else None
-            if previous is not None and previous.is_file():
-                with atomic_write(path) as f:
-                    f.write(previous.read_bytes())
+            path = self.layout.label(scene.name, v)
+            if not unwritten([path]):
                 continue
-            label = np.zeros((height, width), np.float32)
-        write_pfm(path, label.astype(np.float32))
-    return {"source": source}
+            camera = self.cameras[scene.name][v]
+            width, height = camera.image_size
+            if source is LabelSource.MESH:
+                depth_range = (camera.depth_min, camera.depth_max())
+                label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
+                write_pfm(path, label.astype(np.float32))
+            elif source is LabelSource.FILTERED:
+                label = resize_depth(read_pfm(self.layout.filtered(scene.name, v)), (width, height))
+                write_pfm(path, label.astype(np.float32))
+            else:
+                self._keep_previous(scene.name, v, path, (height, width))
+
+    def _keep_previous(self, scene: str, view: int, path: Path, shape: tuple[int, int]) -> None:
+        previous = pseudo_label_path(self.previous_labels, scene, view) if self.previous_labels else None
+        if previous is not None and previous.is_file():
+            with atomic_write(path) as f:
+                f.write(previous.read_bytes())
+        else:
+            write_pfm(path, np.zeros(shape, np.float32))
+
+    def summarise(self, results: list[None]) -> dict:
+        """Over every scene once all are labelled, in one order: the same sums however the work was shared."""
+        views = [
+            LabelledView(self.layout.label(s.name, v), s.views[v].depth, self.layout.inferred(s.name, v).depth)
+            for s in self.scenes
+            for v in sorted(s.pairs)
+        ]
+        sources = {s.name: self.source(s).value for s in self.scenes}
+        return {"sources": sources, **label_quality(views, self.thresholds)}

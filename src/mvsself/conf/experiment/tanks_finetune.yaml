@@ -31,7 +31,7 @@ pseudo:
         # HRR without a separate image set: the training images at their own full size.
         image_set: train
         image_size: null
-      filter:
+      consistency:
         relative: true
       surface:
         max_distance: null   # r_max is relative here, not a distance

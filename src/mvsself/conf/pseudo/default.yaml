@@ -17,7 +17,7 @@ loss: l1
 # held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
 lr: 2.5e-4
 # Filtering: keep a depth seen consistently (re-projection error <= r_max, scene units) by more
-# than n_min neighbour views (null filter below = filtering off).
+# than n_min neighbour views (consistency: null below = filtering off).
 r_max: 2.0
 n_min: 2
 
@@ -46,7 +46,7 @@ callback:
       # processes loading the images while the network runs (null: none on the CPU, on a GPU up to 4 of this
       # rank's share of the node's cores, models/batch.py::loader_workers); the labels do not depend on it
       num_workers: null
-    filter:
+    consistency:
       _target_: mvsself.recon.ConsistencyFilter
       r_max: ${pseudo.r_max}
       n_min: ${pseudo.n_min}

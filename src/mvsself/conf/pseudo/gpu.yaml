@@ -20,7 +20,7 @@ callback:
     inference:
       n_src_views: 4
       autocast: null
-    filter:
+    consistency:
       # reference fusion (fusibile): probability >= 0.8, >= 3 consistent views counted among all views,
       # the consistent matches averaged; the consistency test stays the paper's r_max (scene units)
       min_confidence: 0.8
