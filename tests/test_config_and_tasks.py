@@ -336,7 +336,8 @@ def test_every_pseudo_preset_builds_its_callback(option, tmp_path):
     callback = instantiate(cfg.pseudo.callback)
     assert isinstance(callback, PseudoLabelCallback)
     assert callback.max_epochs == cfg.pseudo.rounds * cfg.pseudo.epochs_per_round
-    assert callback.labeler.consistency.r_max == cfg.pseudo.r_max and callback.labeler.consistency.n_min == cfg.pseudo.n_min
+    consistency = callback.labeler.consistency
+    assert consistency.r_max == cfg.pseudo.r_max and consistency.n_min == cfg.pseudo.n_min
 
 
 @pytest.mark.parametrize("option", _options("sweep"))

@@ -438,7 +438,7 @@ def _eval(job: dict) -> dict:
 def _worker(job: dict) -> None:
     import torch.distributed as td
 
-    from mvsself.pseudo import labeler as labeler_module
+    from mvsself.pseudo import stages
     from mvsself.pseudo.manifest import StageDir
 
     if job["mode"] in ("fit", "eval"):
@@ -449,19 +449,18 @@ def _worker(job: dict) -> None:
     work: dict[str, list] = {}
     writes = [0]
 
-    def recording(stage, fn, what):
-        def wrapped(*args, **kwargs):
-            work.setdefault(stage, []).extend(what(*args, **kwargs))
-            return fn(*args, **kwargs)
+    def recording(stage_class):
+        run = stage_class.run
 
-        return wrapped
+        def wrapped(self, items):
+            work.setdefault(self.name, []).extend(item.name if hasattr(item, "name") else item for item in items)
+            yield from run(self, items)
 
-    module = labeler_module
-    module.infer_depths = recording("infer", module.infer_depths, lambda *a, **k: a[6])
-    module.filter_depths = recording("filter", module.filter_depths, lambda *a, **k: [(a[0].name, v) for v in a[5]])
-    module.fuse_scene = recording("fuse", module.fuse_scene, lambda *a, **k: [a[0].name])
-    module.surface_scene = recording("surface", module.surface_scene, lambda *a, **k: [Path(a[0]).stem])
-    module.label_scene = recording("render", module.label_scene, lambda *a, **k: [a[0].name])
+        stage_class.run = wrapped
+
+    for stage_class in (stages.InferStage, stages.FilterStage, stages.FuseStage, stages.SurfaceStage):
+        recording(stage_class)
+    recording(stages.LabelStage)
     write = StageDir._write
 
     def counted(self, *args, **kwargs):

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from mvsself.io import read_pfm
-from mvsself.pseudo import Fusion, Inference, PseudoLabeler, stages
-from mvsself.pseudo import labeler as labeler_module
+from mvsself.pseudo import Fusion, Inference, PseudoLabeler, RoundLayout, stages
 from mvsself.recon import ConsistencyFilter, PoissonSurface
 
 from support import OracleNet, tiny_datamodule
@@ -17,7 +16,7 @@ from support import OracleNet, tiny_datamodule
 def _labeler(**overrides):
     parts = dict(
         inference=Inference(image_set="train", n_src_views=2),
-        filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
+        consistency=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
         fusion=Fusion(knn=12),
         surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100, n_threads=1),  # reproducible
     )
@@ -46,19 +45,20 @@ def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
     result = _labeler(surface=None).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert result.metrics["abs_err"] < 1e-3  # exact ground truth, filtered
     assert result.metrics["coverage"] == pytest.approx(result.metrics["kept_fraction"])
-    unfiltered = _labeler(surface=None, filter=None).run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
+    unfiltering = _labeler(surface=None, consistency=None)
+    unfiltered = unfiltering.run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
     assert unfiltered.metrics["kept_fraction"] > result.metrics["kept_fraction"]
 
 
 def test_killed_round_resumes_without_redoing_finished_stages(tiny_synthetic, tmp_path, monkeypatch):
     dm = tiny_datamodule(tiny_synthetic)
     net = OracleNet(dm.scenes("train")[0])
-    real_label_scene = labeler_module.label_scene
+    real_label = stages.LabelStage.run_item
 
     def killed(*args, **kwargs):
         raise KeyboardInterrupt("killed while rendering")
 
-    monkeypatch.setattr(labeler_module, "label_scene", killed)
+    monkeypatch.setattr(stages.LabelStage, "run_item", killed)
     with pytest.raises(KeyboardInterrupt):
         _labeler().run(net, dm, tmp_path / "round1", progress=False)
     finished = {p: p.stat().st_mtime_ns for p in (tmp_path / "round1").rglob("*") if p.is_file()}
@@ -67,9 +67,9 @@ def test_killed_round_resumes_without_redoing_finished_stages(tiny_synthetic, tm
     def must_not_run(*args, **kwargs):
         raise AssertionError("a finished stage ran again")
 
-    for name in ("infer_depths", "filter_depths", "fuse_scene", "surface_scene"):
-        monkeypatch.setattr(labeler_module, name, must_not_run)
-    monkeypatch.setattr(labeler_module, "label_scene", real_label_scene)
+    for stage in (stages.InferStage, stages.FilterStage, stages.FuseStage, stages.SurfaceStage):
+        monkeypatch.setattr(stage, "run", must_not_run)
+    monkeypatch.setattr(stages.LabelStage, "run_item", real_label)
     result = _labeler().run(net, dm, tmp_path / "round1", progress=False)
     assert result.metrics["coverage"] > 0.8
     for path, mtime in finished.items():
@@ -83,7 +83,8 @@ def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, t
     _labeler().run(net, dm, tmp_path / "r", progress=False)
     infer_manifest = (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns
     surface_before = (tmp_path / "r" / "surface" / "manifest.json").read_text()
-    _labeler(filter=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(net, dm, tmp_path / "r", progress=False)
+    looser = ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)
+    _labeler(consistency=looser).run(net, dm, tmp_path / "r", progress=False)
     assert (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns == infer_manifest
     assert (tmp_path / "r" / "surface" / "manifest.json").read_text() != surface_before
 
@@ -93,7 +94,7 @@ def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp
     scene = dm.scenes("train")[0]
     good = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
     # every depth off by a different amount per view: nothing is consistent, no points, no surface
-    wrong = _labeler(filter=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4))
+    wrong = _labeler(consistency=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4))
     noisy = OracleNet(scene)
     for i, (T, depth) in enumerate(noisy.views):
         noisy.views[i] = (T, np.where(depth > 0, depth + 7.0 * i, 0).astype(np.float32))
@@ -109,8 +110,40 @@ def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp
     assert first.metrics["coverage"] == 0.0  # no previous labels: none at all, never invented ones
 
 
-def test_stage_functions_are_exported():
-    assert callable(stages.infer_depths) and callable(stages.label_scene)
+def test_the_round_layout_names_the_files_rounds_on_disk_have():
+    layout = RoundLayout("/r")
+    assert layout.inferred("scan1", 3) == (
+        Path("/r/infer/scan1/00000003_depth.pfm"),
+        Path("/r/infer/scan1/00000003_conf.pfm"),
+        Path("/r/infer/scan1/00000003_cam.txt"),
+    )
+    assert layout.filtered("scan1", 12) == Path("/r/filter/scan1/00000012.pfm")
+    assert layout.cloud("scan1") == Path("/r/fuse/scan1.ply") and layout.mesh("scan1") == Path("/r/surface/scan1.ply")
+    assert layout.label("scan1", 3) == Path("/r/labels/scan1/00000003.pfm")
+    assert layout.labels_dir == Path("/r/labels")
+
+
+# the fingerprints rounds made before the stages were objects have, with _labeler()'s parameters and an
+# OracleNet (all-zero weights) on the tiny data: a round on disk from then is reused, not redone
+FINGERPRINTS = {
+    "mlf": {
+        "infer": "e09020b1aff05f13",
+        "filter": "29cfddf082aef214",
+        "fuse": "8be26f81b7587bb5",
+        "surface": "58bb95f1fdcf6ca5",
+        "labels": "ee055c0cbfd40938",
+    },
+    "off": {"infer": "e09020b1aff05f13", "filter": "4bc1ebd9a48e09d3", "labels": "a2ff4bdd832c9ee3"},
+}
+
+
+def test_stage_fingerprints_are_those_of_the_rounds_already_on_disk(tiny_synthetic):
+    dm = tiny_datamodule(tiny_synthetic)
+    net = OracleNet(dm.scenes("train")[0])
+    for case, labeler in (("mlf", _labeler()), ("off", _labeler(surface=None, consistency=None))):
+        round_stages = labeler.stages(net, dm, RoundLayout("/nowhere"))
+        assert {stage.folder: stage.fingerprint for stage in round_stages} == FINGERPRINTS[case], case
+    assert isinstance(_labeler(consistency=None).consistency, stages.KeepAll)  # `consistency: null` in YAML
 
 
 def test_non_finite_network_depths_stop_the_round_before_any_label(tiny_synthetic, tmp_path):
@@ -192,12 +225,12 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     fusing = ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None, average=True, unique=True)
-    result = _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    result = _labeler(surface=None, consistency=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     # the averaged re-projections of exact depths are bilinear reads: exact on planes, within 0.1 at slants
     assert result.metrics["abs_err"] < 0.1
     assert result.metrics["model_abs_err"] < 1e-3  # the oracle's own depths, on the same pixels
     assert abs(result.metrics["median_bias"]) < 0.05 and abs(result.metrics["model_median_bias"]) < 1e-3
-    every = _labeler(surface=None, filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
+    every = _labeler(surface=None, consistency=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
     plain = every.run(OracleNet(scene), dm, tmp_path / "p", progress=False)
     assert result.metrics["kept_fraction"] < plain.metrics["kept_fraction"]  # pixels used once
     filtered = sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))
@@ -205,5 +238,5 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     filtered[-1].unlink()  # killed before the scene's last view was written: the rerun redoes the scene in order
     manifest = tmp_path / "r" / "filter" / "manifest.json"
     manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "complete": False}))
-    _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    _labeler(surface=None, consistency=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert {p.name: p.read_bytes() for p in sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))} == before
