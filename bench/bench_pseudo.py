@@ -1,10 +1,11 @@
 """Time and peak memory of each pseudo-label stage, per scan (not a test).
 
 A pseudo-label round (``mvsself.pseudo``) is infer (HRR) -> filter -> fuse -> surface (Screened
-Poisson) -> labels (ray cast into every training view). This script runs the project's own stage
-functions (``mvsself.pseudo.stages``) one scan at a time, with the parameters of the composed
-config (``conf/config.yaml`` with ``data=<--data>`` and ``pseudo``'s labeler, overridable as
-Hydra ``key=value`` arguments), and prints one markdown row per (scan, stage).
+Poisson) -> labels (ray cast into every training view). This script runs the project's own
+stages (``mvsself.pseudo.stages``, their ``run`` without the round's runner) one scan at a time,
+with the parameters of the composed config (``conf/config.yaml`` with ``data=<--data>`` and
+``pseudo``'s labeler, overridable as Hydra ``key=value`` arguments), and prints one markdown row
+per (scan, stage).
 
 Which depths the later stages see (``--depths``):
 
@@ -64,11 +65,18 @@ from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 
 from mvsself.data.transforms import resize_depth
-from mvsself.io import read_pfm
+from mvsself.io import ply_vertex_count, read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
-from mvsself.pseudo import PseudoLabeler, StageDir, inference_levels
-from mvsself.pseudo.labeler import weights_fingerprint
-from mvsself.pseudo.stages import filter_depths, fuse_scene, infer_depths, label_scene, surface_scene
+from mvsself.pseudo import PseudoLabeler, RoundLayout, Stage, StageDir, inference_levels
+from mvsself.pseudo.stages import (
+    FilterStage,
+    FuseStage,
+    InferStage,
+    LabelStage,
+    SurfaceStage,
+    unwritten,
+    weights_fingerprint,
+)
 from mvsself.tasks.stages import build_datamodule
 from mvsself.tasks.train import build_net
 from mvsself.types import Scene
@@ -266,21 +274,22 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
         f"data {args.data}: {len(scenes)} of {len(all_scenes)} training scans ({', '.join(names)}), light {light}; "
         f"depths {depths} ({'weights ' + str(args.ckpt) if args.ckpt else f'random weights, seed {args.seed}'}); "
         f"inference {image_set} {width}x{height}, {n_levels} levels, {inference.n_src_views} sources, "
-        f"autocast {inference.autocast}; filter {labeler.filter}; fusion {labeler.fusion}; "
+        f"autocast {inference.autocast}; consistency {labeler.consistency}; fusion {labeler.fusion}; "
         f"Poisson depth {labeler.surface.depth if labeler.surface else None}; out {out_root}"
     )
 
     round_dir = out_root / "round1"
     if round_dir.exists():
         raise SystemExit(f"{round_dir} exists: its finished items would be skipped, not measured")
+    layout = RoundLayout(round_dir)
     infer_params = {**asdict(inference), "image_set": image_set, "light": light, "n_levels": n_levels}
     infer_dir = StageDir(
-        round_dir, "infer", {**infer_params, "bench_depths": depths}, {"weights": weights_fingerprint(net)}
+        round_dir, layout.INFER, {**infer_params, "bench_depths": depths}, {"weights": weights_fingerprint(net)}
     )
-    filter_params = asdict(labeler.filter) if labeler.filter else {"off": True}
-    filter_dir = StageDir(round_dir, "filter", filter_params, {"infer": infer_dir.fingerprint})
+    filter_dir = StageDir(round_dir, layout.FILTER, asdict(labeler.consistency), {"infer": infer_dir.fingerprint})
     meter = StageMeter(device)
     rows: list[dict] = []
+    made: dict[str, Stage] = {}  # each stage's object of the last scene, the next stage's upstream
 
     def stage(stage_dir: StageDir, work: Callable[[Scene], tuple[str, str]]) -> None:
         stage_dir.begin()
@@ -289,58 +298,64 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
             rows.append({"scan": scene.name, "stage": stage_dir.name, "items": items, "result": result, **stats})
         stage_dir.finish({"bench": True})
 
+    def make(one: Stage) -> list:
+        """``one``'s items not written yet, made as a round makes them (without its manifests and ranks)."""
+        made[one.folder] = one
+        return list(one.run([item for item in one.items() if unwritten(one.outputs(item))]))
+
     def infer(scene: Scene) -> tuple[str, str]:
         model.scene = scene
-        summary = infer_depths(model, dataset(scene), infer_dir.path, n_levels, inference.autocast, progress=False)
-        return fmt_count(summary["inferred"], "views"), f"{width}x{height} L{n_levels} N{inference.n_src_views}"
+        inferred = make(InferStage(layout, model, dataset(scene), inference, light, n_levels))
+        return fmt_count(len(inferred), "views"), f"{width}x{height} L{n_levels} N{inference.n_src_views}"
 
     def filtering(scene: Scene) -> tuple[str, str]:
-        counts = filter_depths(scene, infer_dir.path, filter_dir.path, labeler.filter, device)
-        return fmt_count(len(scene.pairs), "views"), f"kept {counts['kept'] / max(counts['pixels'], 1):.1%}"
+        one = FilterStage(layout, [scene], labeler.consistency, device, made[layout.INFER])
+        make(one)
+        return fmt_count(len(scene.pairs), "views"), f"kept {one.summarise([])['kept_fraction']:.1%}"
 
     stage(infer_dir, infer)
     stage(filter_dir, filtering)
-    mesh_dir = None
+    mlf = False
     if labeler.surface is not None and args.until in ("fuse", "surface", "labels"):
-        fuse_dir = StageDir(round_dir, "fuse", asdict(labeler.fusion), {"filter": filter_dir.fingerprint})
-        surface_dir = StageDir(round_dir, "surface", asdict(labeler.surface), {"fuse": fuse_dir.fingerprint})
+        fuse_dir = StageDir(round_dir, layout.FUSE, asdict(labeler.fusion), {"filter": filter_dir.fingerprint})
+        surface_dir = StageDir(round_dir, layout.SURFACE, asdict(labeler.surface), {"fuse": fuse_dir.fingerprint})
 
         def fuse(scene: Scene) -> tuple[str, str]:
-            out = fuse_dir.path / f"{scene.name}.ply"
-            summary = fuse_scene(scene, infer_dir.path, filter_dir.path, out, labeler.fusion, image_set, light)
-            return fmt_count(len(scene.pairs), "views"), fmt_count(summary["points"], "points")
+            make(FuseStage(layout, [scene], labeler.fusion, image_set, light, made[layout.FILTER]))
+            return fmt_count(len(scene.pairs), "views"), fmt_count(ply_vertex_count(layout.cloud(scene.name)), "points")
 
         def surface(scene: Scene) -> tuple[str, str]:
-            cloud = fuse_dir.path / f"{scene.name}.ply"
             points = next(r for r in rows if r["stage"] == "fuse" and r["scan"] == scene.name)["result"]
-            summary = surface_scene(cloud, surface_dir.path / f"{scene.name}.ply", labeler.surface)
-            if "skipped" in summary:
-                return points, f"skipped: {summary['skipped']}"
-            return points, fmt_count(summary["triangles"], "triangles")
+            skipped = make(SurfaceStage(layout, [scene], labeler.surface, made[layout.FUSE]))
+            if skipped and skipped[0]:
+                return points, f"skipped: {skipped[0][scene.name]}"
+            return points, fmt_count(ply_vertex_count(layout.mesh(scene.name)), "mesh vertices")
 
         stage(fuse_dir, fuse)
         if args.until == "fuse":
             return rows
         stage(surface_dir, surface)
-        mesh_dir = surface_dir.path
+        mlf = True
     if args.until != "labels":
         return rows
 
-    upstream = {"surface": surface_dir.fingerprint} if mesh_dir is not None else {"filter": filter_dir.fingerprint}
-    labels_dir = StageDir(round_dir, "labels", {"mlf": mesh_dir is not None}, upstream)
+    upstream = {"surface": surface_dir.fingerprint} if mlf else {"filter": filter_dir.fingerprint}
+    labels_dir = StageDir(round_dir, layout.LABELS, {"mlf": mlf}, upstream)
     cameras = {s.name: PseudoLabeler._training_cameras(datamodule, s) for s in scenes}
+    labelled: dict[str, LabelStage] = {}
 
     def labels(scene: Scene) -> tuple[str, str]:
-        mesh = mesh_dir / f"{scene.name}.ply" if mesh_dir is not None else None
-        source = label_scene(scene, cameras[scene.name], labels_dir.path, mesh, filter_dir.path, None)["source"]
+        last = made[layout.SURFACE] if mlf else made[layout.FILTER]
+        one = LabelStage(layout, [scene], cameras, None, None, last, labeler.label_thresholds)
+        make(one)
+        labelled[scene.name] = one
         size = "x".join(map(str, cameras[scene.name][min(scene.pairs)].image_size))
-        return fmt_count(len(scene.pairs), "views"), f"{size} from {source}"
+        return fmt_count(len(scene.pairs), "views"), f"{size} from {one.source(scene).value}"
 
     stage(labels_dir, labels)
     for row in rows:  # label quality, outside the timed calls
         if row["stage"] == "labels":
-            scene = next(s for s in scenes if s.name == row["scan"])
-            quality = labeler.label_quality([scene], cameras, labels_dir.path)
+            quality = labelled[row["scan"]].summarise([])
             row["result"] += f", coverage {quality['coverage']:.1%}"
             if "abs_err" in quality:
                 row["result"] += f", abs err {quality['abs_err']:.2f}"

@@ -26,10 +26,9 @@ import numpy as np
 from omegaconf import OmegaConf
 from scipy.ndimage import maximum_filter, minimum_filter
 
-from mvsself.data.dataset import pseudo_label_path
 from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
-from mvsself.pseudo.stages import inferred_paths
+from mvsself.pseudo import RoundLayout
 
 THRESHOLDS = (0.5, 1.0, 2.0)
 
@@ -54,12 +53,12 @@ def near_edges(gt: np.ndarray, radius: int, step: float) -> np.ndarray:
     return holes | (high - low > step * np.where(valid, gt, high))
 
 
-def round_maps(round_dir: Path, scene, view: int, label: np.ndarray) -> dict[str, np.ndarray]:
+def round_maps(round_: RoundLayout, scene, view: int, label: np.ndarray) -> dict[str, np.ndarray]:
     """The view's label and, at its size, the round's model and fused depths (where the filter wrote them)."""
     size = (label.shape[1], label.shape[0])
     maps = {"label": label}
-    maps["model"] = resize_depth(read_pfm(inferred_paths(round_dir / "infer", scene.name, view)[0]), size)
-    fused = round_dir / "filter" / scene.name / f"{view:08d}.pfm"
+    maps["model"] = resize_depth(read_pfm(round_.inferred(scene.name, view).depth), size)
+    fused = round_.filtered(scene.name, view)
     if fused.is_file():
         maps["fused"] = resize_depth(read_pfm(fused), size)
     return maps
@@ -82,12 +81,12 @@ def main(argv: list[str] | None = None) -> None:
         regions: dict[str, dict[str, list]] = {}
         for scene in datamodule.scenes("train"):
             for v in sorted(scene.pairs):
-                label_path = pseudo_label_path(round_dir / "labels", scene.name, v)
+                label_path = RoundLayout(round_dir).label(scene.name, v)
                 if scene.views[v].depth is None or not label_path.is_file():
                     continue
                 label = read_pfm(label_path)
                 gt = resize_depth(read_pfm(scene.views[v].depth), (label.shape[1], label.shape[0]))
-                maps = round_maps(round_dir, scene, v, label)
+                maps = round_maps(RoundLayout(round_dir), scene, v, label)
                 every = gt > 0
                 for depth in maps.values():
                     every &= depth > 0
