@@ -11,6 +11,7 @@ from mvsself.io import (
     read_obs_mask,
     read_pfm,
     read_plane,
+    ply_vertex_count,
     read_ply,
     write_image,
     write_obs_mask,
@@ -83,6 +84,7 @@ def test_ply_round_trip_binary_and_ascii(tmp_path):
     )
     (tmp_path / "a.ply").write_text(ascii_ply)
     assert read_ply(tmp_path / "a.ply").points.tolist() == [[1, 2, 3], [4, 5, 6]]
+    assert ply_vertex_count(tmp_path / "a.ply") == 2 and ply_vertex_count(tmp_path / "c.ply") == len(cloud.points)
     (tmp_path / "t.ply").write_bytes((tmp_path / "c.ply").read_bytes()[:-10])
     with pytest.raises(MVSFormatError, match="truncated"):
         read_ply(tmp_path / "t.ply")
