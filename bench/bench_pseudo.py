@@ -68,13 +68,13 @@ from mvsself.data.transforms import resize_depth
 from mvsself.io import ply_vertex_count, read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.pseudo import PseudoLabeler, RoundLayout, Stage, StageDir, inference_levels
+from mvsself.pseudo.runner import unwritten
 from mvsself.pseudo.stages import (
     FilterStage,
     FuseStage,
     InferStage,
     LabelStage,
     SurfaceStage,
-    unwritten,
     weights_fingerprint,
 )
 from mvsself.tasks.stages import build_datamodule

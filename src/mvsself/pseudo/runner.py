@@ -76,6 +76,12 @@ class Stage(ABC, Generic[Item, Result]):
         return self.stage_dir.fingerprint
 
 
+def unwritten(paths: Sequence[Path]) -> list[Path]:
+    """Those of an item's ``paths`` still to write. An item is done when none is left; a stage whose item is
+    several files writes only these, so an item stopped part way keeps the files it finished."""
+    return [p for p in paths if not p.is_file()]
+
+
 def run_stage(stage: Stage, progress: bool = True) -> dict:
     """Unless ``stage`` is complete, this rank's share of its items that are not done, then (rank 0)
     the manifest with the summary of every rank's results; the stage's summary (with ``seconds``)
@@ -90,7 +96,7 @@ def run_stage(stage: Stage, progress: bool = True) -> dict:
 
 
 def _run_share(stage: Stage, progress: bool) -> list:
-    todo = [item for item in dist.shard(stage.items()) if not all(p.is_file() for p in stage.outputs(item))]
+    todo = [item for item in dist.shard(stage.items()) if unwritten(stage.outputs(item))]
     results = []
     with tqdm(total=len(todo), desc=f"{stage.name} {len(todo)} {stage.unit}", disable=not progress, leave=False) as bar:
         for result in stage.run(todo):

@@ -37,7 +37,7 @@ from mvsself.io import (
 )
 from mvsself.models.batch import predict_views
 from mvsself.pseudo.layout import RoundLayout
-from mvsself.pseudo.runner import Stage
+from mvsself.pseudo.runner import Stage, unwritten
 from mvsself.recon.filter import DepthMaps, FusedView, Pairs
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
@@ -123,12 +123,6 @@ def weights_fingerprint(net: torch.nn.Module) -> str:
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return digest.hexdigest()[:16]
-
-
-def unwritten(paths: Sequence[Path]) -> list[Path]:
-    """Those of an item's ``paths`` still to write: an item of several files that was stopped part way
-    keeps the files it finished (each was written atomically)."""
-    return [p for p in paths if not p.is_file()]
 
 
 @dataclass(frozen=True, eq=False)
