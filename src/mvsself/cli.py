@@ -14,6 +14,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from mvsself.conf.schema import register_schemas
 from mvsself.io.errors import MVSFormatError
 from mvsself.tasks import run_task
 from mvsself.tasks.devices import check_launch
@@ -22,6 +23,8 @@ from mvsself.tasks.runner import objective
 # A file the user gave that is missing or not what it should be: its message names the file and says what is
 # wrong, so a traceback would only bury it.
 INPUT_ERRORS = (MVSFormatError, FileNotFoundError)
+
+register_schemas()  # the config schemas (conf/schema.py), before @hydra.main composes
 
 
 @hydra.main(version_base="1.3", config_path="pkg://mvsself.conf", config_name="config")

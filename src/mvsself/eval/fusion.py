@@ -2,7 +2,7 @@
 
 The fusion is the pseudo labels' own (:class:`~mvsself.recon.filter.ConsistencyFilter`); the
 reference CVP-MVSNet fused with fusibile (confidence >= 0.8, disparity within 0.13 px in 3 views,
-matches averaged, each pixel used once): ``conf/eval/default.yaml`` says which is the default.
+matches averaged, each pixel used once): ``eval.consistency`` in ``conf/eval/default.yaml`` says which is the default.
 """
 
 from __future__ import annotations
@@ -64,24 +64,24 @@ def predict_depths(
 def fused_views(
     views: dict[int, ViewPrediction],
     pairs: dict[int, list[tuple[int, float]]],
-    check: ConsistencyFilter,
+    consistency: ConsistencyFilter,
     device: torch.device | str = "cpu",
 ) -> dict[int, FusedView]:
-    """Every view's fused depth and consistent pixels under ``check``, checked on ``device`` (none for a
+    """Every view's fused depth and consistent pixels under ``consistency``, checked on ``device`` (none for a
     view without neighbours)."""
     maps = {v: (view.depth, view.K, view.cam_T_world, view.confidence) for v, view in views.items()}
-    return check.fuse_scene(maps, pairs, device)
+    return consistency.fuse_scene(maps, pairs, device)
 
 
 def fuse_predictions(
     views: dict[int, ViewPrediction],
     pairs: dict[int, list[tuple[int, float]]],
-    check: ConsistencyFilter,
+    consistency: ConsistencyFilter,
     device: torch.device | str = "cpu",
 ) -> tuple[PointCloud, dict[int, FusedView]]:
     """The fused depths of every view (checked on ``device``) as one coloured cloud (views in order, each
     view's emitted pixels row-major), and each view's :class:`~mvsself.recon.filter.FusedView`."""
-    fused = fused_views(views, pairs, check, device)
+    fused = fused_views(views, pairs, consistency, device)
     points = [
         view_points(fused[v].depth, fused[v].emitted, view.K, view.cam_T_world, view.image) for v, view in views.items()
     ]

@@ -34,6 +34,7 @@ from mvsself.data.dataset import MVSDataset, pseudo_label_path
 from mvsself.data.transforms import resize_camera, resize_depth
 from mvsself.eval.depth_metrics import threshold_name
 from mvsself.io import read_pfm
+from mvsself.params import Inference
 from mvsself.pseudo.manifest import StageDir
 from mvsself.pseudo.stages import (
     Fusion,
@@ -49,27 +50,6 @@ from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Inference:
-    """HRR: ``image_set="hr"`` (or a larger ``image_size``) with more levels; LRI: the training images.
-
-    ``n_levels=None`` adds ``round(log2(inference width / training width))`` levels to the
-    network's training levels (2 at 160x128 -> 5 at 1600x1200, as the paper). ``light=None``
-    uses the first test light of the data.
-    """
-
-    image_set: str = "hr"
-    image_size: Sequence[int] | None = None
-    n_levels: int | None = None
-    n_src_views: int = 4
-    light: int | None = None
-    # conv_autocast while inferring (null: the model's own; "auto": bf16 where the CPU has it natively)
-    autocast: str | None = None
-    # processes loading the images while the network runs (null: models.batch.loader_workers, none on the CPU);
-    # not a parameter of the stage's results
-    num_workers: int | None = None
 
 
 @dataclass
@@ -99,17 +79,17 @@ def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int
 
 
 class PseudoLabeler:
-    """Algorithm 1, lines 2-6. ``filter=None`` turns filtering off, ``surface=None`` turns MLF off."""
+    """Algorithm 1, lines 2-6. ``consistency=None`` turns filtering off, ``surface=None`` turns MLF off."""
 
     def __init__(
         self,
         inference: Inference,
-        filter: ConsistencyFilter | None,
+        consistency: ConsistencyFilter | None,
         fusion: Fusion,
         surface: PoissonSurface | None,
         label_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
     ) -> None:
-        self.inference, self.filter, self.fusion, self.surface = inference, filter, fusion, surface
+        self.inference, self.consistency, self.fusion, self.surface = inference, consistency, fusion, surface
         self.label_thresholds = tuple(label_thresholds)
 
     def run(
@@ -309,7 +289,7 @@ class _Filter(_Stage):
     name = folder = "filter"
 
     def params(self) -> dict:
-        return asdict(self.labeler.filter) if self.labeler.filter else {"off": True}
+        return asdict(self.labeler.consistency) if self.labeler.consistency else {"off": True}
 
     def upstream(self, done: dict[str, StageDir]) -> dict:
         return {"infer": done["infer"].fingerprint}
@@ -318,7 +298,7 @@ class _Filter(_Stage):
         """``(scene index, view)``; ``(scene index, None)`` for a whole scene, when a view depends on those
         before it (``unique``)."""
         scenes = self.round.scenes
-        if self.labeler.filter is not None and self.labeler.filter.unique:
+        if self.labeler.consistency is not None and self.labeler.consistency.unique:
             return [(i, None) for i in range(len(scenes))]
         return [(i, v) for i, scene in enumerate(scenes) for v in sorted(scene.pairs)]
 
@@ -329,7 +309,7 @@ class _Filter(_Stage):
         device = next(self.round.net.parameters()).device
         counts = [
             filter_depths(
-                self.round.scenes[i], done["infer"].path, done["filter"].path, self.labeler.filter, device, views
+                self.round.scenes[i], done["infer"].path, done["filter"].path, self.labeler.consistency, device, views
             )
             for i, views in _bar(list(by_scene.items()), "filter", self.round.progress)
         ]

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from mvsself.data.transforms import resize_depth, resize_image
 from mvsself.io import atomic_write, read_cam_file, read_image, read_pfm, write_cam_file, write_pfm, write_ply
 from mvsself.io.ply import read_ply
 from mvsself.models.batch import predict_views
+from mvsself.params import Fusion
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
@@ -128,15 +128,6 @@ def filter_depths(
         kept_pixels += int(kept.sum())
         total += kept.size
     return {"kept": kept_pixels, "pixels": total}
-
-
-@dataclass(frozen=True)
-class Fusion:
-    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
-    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
-
-    knn: int = 20
-    voxel_size: float | None = None
 
 
 def fuse_scene(

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from mvsself.geometry.cameras import camera_centers, pixel_grid
 from mvsself.geometry.consistency import reproject
+from mvsself.params import ConsistencyParams
 
 # {view: (depth (H, W), K (3, 3), cam_T_world (4, 4), confidence (H, W) or None)}, numpy
 DepthMaps = dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]
@@ -53,34 +54,8 @@ class FusedView:
         return self.depth > 0
 
 
-@dataclass(frozen=True)
-class ConsistencyFilter:
-    r_max: float | None = 2.0
-    n_min: int = 2
-    relative: bool = False
-    # Neighbours of a view: its best `n_neighbors` source views in pair.txt (null = every other view).
-    n_neighbors: int | None = 10
-    min_confidence: float | None = None
-    pixel_max: float | None = None
-    disparity_max: float | None = None
-    average: bool = False
-    unique: bool = False
-    # Source views compared at once (bounds memory: about 80 bytes per reference pixel and view).
-    chunk_views: int = 4
-
-    def __post_init__(self) -> None:
-        for name in ("r_max", "pixel_max", "disparity_max"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"{name} must be positive or null, got {value}")
-        if self.r_max is None and self.pixel_max is None and self.disparity_max is None:
-            raise ValueError("set at least one of r_max, pixel_max and disparity_max")
-        if self.n_min < 0:
-            raise ValueError(f"n_min must be >= 0, got {self.n_min}")
-        if self.n_neighbors is not None and self.n_neighbors < 1:
-            raise ValueError(f"n_neighbors must be >= 1 or null, got {self.n_neighbors}")
-        if self.min_confidence is not None and not 0 <= self.min_confidence <= 1:
-            raise ValueError(f"min_confidence must be in [0, 1] or null, got {self.min_confidence}")
+class ConsistencyFilter(ConsistencyParams):
+    """The consistency test and fusion of :class:`~mvsself.params.ConsistencyParams` on depth maps."""
 
     def neighbours(self, pairs: Pairs, view: int, available) -> list[int]:
         """The views ``view`` is checked against: its best ``n_neighbors`` sources, or every other view."""

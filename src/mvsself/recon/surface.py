@@ -10,12 +10,11 @@ holes and around the scene, which density alone leaves in where many points are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from mvsself.dist import cpus_per_rank
 from mvsself.io.ply import PointCloud
+from mvsself.params import PoissonParams
 from mvsself.recon.meshes import Mesh
 from mvsself.recon.open3d_lazy import o3d
 
@@ -24,30 +23,8 @@ class EmptyCloudError(ValueError):
     """Too few points to reconstruct a surface from."""
 
 
-@dataclass(frozen=True)
-class PoissonSurface:
-    depth: int = 9  # octree depth: the grid is at most 2^depth per side (reference: 11-12 on DTU)
-    density_quantile: float = 0.05
-    scale: float = 1.1  # reconstruction cube / bounding cube of the samples
-    point_weight: float = 4.0  # screening: how strongly the surface is pulled through the points
-    samples_per_node: float = 1.5
-    linear_fit: bool = False
-    min_points: int = 100
-    # Open3D's threads: -1 every core of the machine, "per_rank" this process's share of its node's cores
-    # (dist.cpus_per_rank: several ranks on a node each surface their own scenes at once)
-    n_threads: int | str = -1
-    max_distance: float | None = None
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.depth <= 16:
-            raise ValueError(f"Poisson octree depth must be in 1..16, got {self.depth}")
-        if not 0 <= self.density_quantile < 1:
-            raise ValueError(f"density_quantile must be in [0, 1), got {self.density_quantile}")
-        if self.max_distance is not None and not self.max_distance > 0:
-            raise ValueError(f"max_distance must be positive or null, got {self.max_distance}")
-        counted = isinstance(self.n_threads, int) and (self.n_threads == -1 or self.n_threads >= 1)
-        if self.n_threads != "per_rank" and not counted:
-            raise ValueError(f"n_threads must be -1, a positive integer or 'per_rank', got {self.n_threads!r}")
+class PoissonSurface(PoissonParams):
+    """Screened Poisson with the parameters of :class:`~mvsself.params.PoissonParams`."""
 
     def threads(self) -> int:
         """The ``n_threads`` Open3D is given (``"per_rank"`` resolved here, at run time)."""

@@ -209,7 +209,7 @@ def _evaluate_scan(
     against ground truth (DTU's or Tanks and Temples', ``None`` without). Fusion and the GT-free measures
     run on ``device``."""
     write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
-    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion), device)
+    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.consistency), device)
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
     masks = scene_masks(scene, views)

@@ -2,12 +2,12 @@
 # (`python run.py task=generate data.root=DIR` writes them explicitly).
 defaults:
   - base/loading@_here_
+  - /schema/generator@generator   # the generator's keys and types: conf/schema.py
   - _self_
 
 _target_: mvsself.data.SyntheticDataModule
 root: ${paths.data_dir}/synthetic
 generator:
-  _target_: mvsself.data.synthetic.GeneratorConfig
   seed: 0
   train_scans: [1, 2, 3]
   val_scans: [4]

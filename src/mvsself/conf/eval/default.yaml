@@ -1,6 +1,10 @@
 # Evaluation of a model: depth metrics on the held-out (val) views, and on the test scans their
 # depth maps, fused into one cloud per scan and scored with the DTU protocol when the scan has
 # DTU-style ground truth (the built-in synthetic data does).
+defaults:
+  - /schema/consistency@consistency   # its keys and types: conf/schema.py
+  - _self_
+
 # Levels at test time (null = training levels + log2 of test size / training size).
 n_levels: null
 # bf16 convolutions where the CPU has native bf16 (auto), fp32 (off) or the model's own (null).
@@ -11,12 +15,11 @@ num_workers: null
 # Loaded DTU ground truth kept for the next evaluation of the same scans (the pipeline's later stages), up to
 # this many GiB (about 0.3 GiB a DTU scan: points, KD-tree, mask); null: no limit.
 gt_cache_gib: 4.0
-# Test-time fusion (recon/filter.py, the pseudo labels' primitive): a depth is kept when more than n_min
-# of the other views (n_neighbors null = all, as fusibile and MVSNet count) agree within r_max (relative
-# to depth), and is fused as the average of the agreeing depths. The reference's fusibile setting:
-# r_max=null disparity_max=0.13 min_confidence=0.8 unique=true (bench/sweep_fusion.py compares them).
-fusion:
-  _target_: mvsself.recon.ConsistencyFilter
+# Test-time fusion by the consistency filter (recon/filter.py, the pseudo labels' primitive): a depth is kept
+# when more than n_min of the other views (n_neighbors null = all, as fusibile and MVSNet count) agree within
+# r_max (relative to depth), and is fused as the average of the agreeing depths. The reference's fusibile
+# setting: r_max=null disparity_max=0.13 min_confidence=0.8 unique=true (bench/sweep_fusion.py compares them).
+consistency:
   r_max: 0.01
   relative: true
   n_min: 2

@@ -23,7 +23,7 @@ pseudo:
   rounds: 2
 
 eval:
-  fusion:
+  consistency:
     min_confidence: 0.8
 
 hydra:

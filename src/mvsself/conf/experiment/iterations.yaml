@@ -19,7 +19,7 @@ pseudo:
   rounds: 4
 
 eval:
-  fusion:
+  consistency:
     min_confidence: 0.8
 
 hydra:

@@ -23,7 +23,7 @@ pseudo:
 eval:
   # the reference's test-time fusion (fusibile, as CVP-MVSNet's eval scripts call it): probability >= 0.8,
   # disparity within 0.13 px in >= 3 of all views, consistent matches averaged, each pixel used once
-  fusion:
+  consistency:
     r_max: null
     disparity_max: 0.13
     min_confidence: 0.8

@@ -17,7 +17,7 @@ data:
   eval_root: ${paths.data_dir}/dtu_eval
 
 eval:
-  fusion:
+  consistency:
     min_confidence: 0.8
 
 hydra:

@@ -23,16 +23,16 @@ pseudo:
   rounds: 2
   # fine-tuning: every iteration continues from the DTU model's weights (pseudo=gpu retrains from scratch)
   weights: continue
-  # T&T scenes have no common unit: the re-projection error is relative to depth, like eval.fusion.
-  r_max: 0.01
+  # T&T scenes have no common unit: the re-projection error is relative to depth, like eval.consistency.
+  consistency:
+    r_max: 0.01
+    relative: true
   callback:
     labeler:
       inference:
         # HRR without a separate image set: the training images at their own full size.
         image_set: train
         image_size: null
-      filter:
-        relative: true
       surface:
         max_distance: null   # r_max is relative here, not a distance
 

@@ -1,5 +1,10 @@
 # Pseudo labels and iterative self-training (paper Algorithm 1). Sweep the filter from the
-# command line: `python run.py -m pseudo.r_max=1,2 pseudo.n_min=1,2`.
+# command line: `python run.py -m pseudo.consistency.r_max=1,2 pseudo.consistency.n_min=1,2`.
+# Keys and types: the schema conf/schema.py::PseudoSchema (a typo'd key fails at start-up, naming it).
+defaults:
+  - /schema/pseudo@_here_
+  - _self_
+
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 # Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
 # (worse than the 6.47 mm it started from), 160 steps brought it to 4.70.
@@ -16,13 +21,21 @@ loss: l1
 # Learning rate of the self-training (null: optim's). Fine-tuning short CPU rounds at 1e-3 made the
 # held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
 lr: 2.5e-4
-# Filtering: keep a depth seen consistently (re-projection error <= r_max, scene units) by more
-# than n_min neighbour views (null filter below = filtering off).
-r_max: 2.0
-n_min: 2
+# Filtering (recon/filter.py): keep a depth seen consistently (depth re-projection error <= r_max: scene
+# units, or a fraction of the depth with relative: true) by more than n_min neighbour views
+# (callback.labeler.consistency: null = filtering off).
+consistency:
+  r_max: 2.0
+  relative: false
+  n_min: 2
+  n_neighbors: 10
+  min_confidence: null
+  pixel_max: null
+  disparity_max: null
+  average: true
+  unique: false
 
 callback:
-  _target_: mvsself.callbacks.PseudoLabelCallback
   root: ${paths.output_dir}/pseudo
   checkpoint_dir: ${paths.output_dir}/checkpoints
   rounds: ${pseudo.rounds}
@@ -30,12 +43,10 @@ callback:
   weights: ${pseudo.weights}
   progress: true
   labeler:
-    _target_: mvsself.pseudo.PseudoLabeler
     label_thresholds: ${depth_thresholds}
     # HRR: the high-resolution images with more levels (n_levels null = training levels +
     # log2 of the size ratio). LRI ablation: image_set=train.
     inference:
-      _target_: mvsself.pseudo.Inference
       image_set: hr
       image_size: null
       n_levels: null
@@ -46,25 +57,13 @@ callback:
       # processes loading the images while the network runs (null: none on the CPU, on a GPU up to 4 of this
       # rank's share of the node's cores, models/batch.py::loader_workers); the labels do not depend on it
       num_workers: null
-    filter:
-      _target_: mvsself.recon.ConsistencyFilter
-      r_max: ${pseudo.r_max}
-      n_min: ${pseudo.n_min}
-      relative: false
-      n_neighbors: 10
-      min_confidence: null
-      pixel_max: null
-      disparity_max: null
-      average: true
-      unique: false
+    consistency: ${pseudo.consistency}
     fusion:
-      _target_: mvsself.pseudo.Fusion
       knn: 20
       voxel_size: null
     # MLF: Screened Poisson on the fused points, rendered into every view (null = labels are
     # the filtered depths themselves).
     surface:
-      _target_: mvsself.recon.PoissonSurface
       depth: 8   # octree depth; the reference used 11-12 on DTU (see the dtu presets)
       density_quantile: 0.05
       scale: 1.1

@@ -15,24 +15,25 @@ weights: scratch
 # reference train.py: smooth L1 on the labels
 loss: smooth_l1
 
+consistency:
+  # reference fusion (fusibile): probability >= 0.8, >= 3 consistent views counted among all views,
+  # the consistent matches averaged; the consistency test stays the paper's r_max (scene units)
+  min_confidence: 0.8
+  n_neighbors: null
+  average: true
+
 callback:
   labeler:
     inference:
       n_src_views: 4
       autocast: null
-    filter:
-      # reference fusion (fusibile): probability >= 0.8, >= 3 consistent views counted among all views,
-      # the consistent matches averaged; the consistency test stays the paper's r_max (scene units)
-      min_confidence: 0.8
-      n_neighbors: null
-      average: true
     fusion:
       # Average the fused points per 0.2 mm voxel (DTU units are mm): the point density DTU's evaluation
       # reduces every cloud to (BaseEvalMain_web.m, dst = 0.2), and no coarser than the cells of octree
       # depth 11 below (a DTU scan's cloud spans 400-600 mm: 0.2-0.3 mm cells at 2^11 a side);
       # a synthetic 49-view 1280x1024 scan with ground-truth depths: 54 M points (every pixel with a depth,
       # voxel_size null), 6.4 M in 0.2 mm voxels (docs/results.md, "DTU size on CPU"). The reference fused
-      # with fusibile, each pixel used once (filter.unique: true here, the other bound: one point per kept
+      # with fusibile, each pixel used once (consistency.unique: true here, the other bound: one point per kept
       # pixel that no earlier view claimed).
       voxel_size: 0.2
     surface:

@@ -4,5 +4,5 @@
 hydra:
   sweeper:
     params:
-      pseudo.r_max: 1,2,4
-      pseudo.n_min: 1,2,3
+      pseudo.consistency.r_max: 1,2,4
+      pseudo.consistency.n_min: 1,2,3

@@ -16,5 +16,5 @@ hydra:
     sampler:
       seed: ${seed}
     params:
-      pseudo.r_max: interval(0.5, 4.0)
-      pseudo.n_min: range(1, 4)
+      pseudo.consistency.r_max: interval(0.5, 4.0)
+      pseudo.consistency.n_min: range(1, 4)

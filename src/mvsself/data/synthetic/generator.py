@@ -13,11 +13,10 @@ with other parameters is refused, never overwritten.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,77 +42,11 @@ from mvsself.io import (
     write_plane,
     write_ply,
 )
+from mvsself.params import FORMAT_VERSION, GeneratorConfig
 from mvsself.recon.render import MISS, Hits, RaycastScene
 from mvsself.types import Camera
 
 MANIFEST = "synthetic_manifest.json"
-FORMAT_VERSION = 1
-
-
-@dataclass
-class GeneratorConfig:
-    """Every size and knob of the synthetic data (scene units are DTU-like millimetres)."""
-
-    seed: int = 0
-    train_scans: list[int] = field(default_factory=lambda: [1, 2, 3])
-    val_scans: list[int] = field(default_factory=lambda: [4])
-    test_scans: list[int] = field(default_factory=lambda: [5])
-    n_views: int = 25
-    image_size: tuple[int, int] = (160, 128)  # training resolution (width, height)
-    hr_factor: int = 2  # high-resolution images are this many times larger
-    supersample: int = 1  # rays per high-resolution pixel along each axis (anti-aliasing)
-    n_lights: int = 7
-    test_light: int = 3  # the lighting written to the test layout
-    n_pair_sources: int = 10
-    fov_deg: float = 35.0  # horizontal field of view
-    distance: float = 600.0  # camera distance to the target
-    elevation_deg: tuple[float, float] = (30.0, 65.0)
-    azimuth_span_deg: float = 100.0
-    position_jitter: float = 0.03
-    ground_size: float = 500.0
-    ground_thickness: float = 10.0
-    object_radius: float = 170.0  # objects stand inside this disc
-    n_objects: tuple[int, int] = (3, 5)
-    object_size: tuple[float, float] = (40.0, 100.0)
-    max_height: float = 150.0
-    texture_scale: tuple[float, float] = (4.0, 16.0)
-    weak_texture_fraction: float = 0.25  # share of objects that are almost uniform (the paper's limitation)
-    weak_contrast: float = 0.03
-    specular: float = 0.35  # max Blinn-Phong weight: view-dependent appearance
-    noise_std: float = 0.01  # sensor noise, in [0, 1] intensity
-    gt_point_spacing: float = 1.0  # voxel size of the evaluation point cloud
-    obs_mask_resolution: float = 4.0
-
-    def __post_init__(self) -> None:
-        self.image_size = tuple(int(x) for x in self.image_size)
-        for name in ("elevation_deg", "n_objects", "object_size", "texture_scale"):
-            setattr(self, name, tuple(getattr(self, name)))
-        self.train_scans, self.val_scans, self.test_scans = (
-            [int(s) for s in x] for x in (self.train_scans, self.val_scans, self.test_scans)
-        )
-        scans = self.all_scans
-        if len(set(scans)) != len(scans):
-            raise ValueError(f"synthetic scan numbers must be distinct across splits, got {scans}")
-        if self.n_views < 2 or self.n_pair_sources >= self.n_views:
-            raise ValueError(
-                f"need n_views >= 2 and n_pair_sources < n_views, got {self.n_views}, {self.n_pair_sources}"
-            )
-        if self.hr_factor < 1 or self.supersample < 1 or min(self.image_size) < 8:
-            raise ValueError("hr_factor and supersample must be >= 1 and image sides >= 8 pixels")
-        if not 0 <= self.test_light < self.n_lights:
-            raise ValueError(f"test_light {self.test_light} is not one of the {self.n_lights} lights")
-
-    @property
-    def all_scans(self) -> list[int]:
-        return [*self.train_scans, *self.val_scans, *self.test_scans]
-
-    @property
-    def hr_size(self) -> tuple[int, int]:
-        return self.image_size[0] * self.hr_factor, self.image_size[1] * self.hr_factor
-
-    def fingerprint(self) -> str:
-        blob = json.dumps({"format": FORMAT_VERSION, **asdict(self)}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 @dataclass

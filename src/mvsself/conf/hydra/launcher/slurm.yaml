@@ -3,7 +3,7 @@
 # (an optional dependency: `pip install -e '.[cluster]'`; nothing else in conf/ needs it).
 #
 #   python run.py -m hydra/launcher=slurm hydra.launcher.partition=gpu \
-#       task=self_train trainer=ddp ckpt=/path/unsup_final.pt pseudo.r_max=1,2,4
+#       task=self_train trainer=ddp ckpt=/path/unsup_final.pt pseudo.consistency.r_max=1,2,4
 #
 # One task per GPU: submitit starts the job in every task, Lightning reads its rank and the node list
 # from SLURM_* (no spawning), and the tasks of a job share its folder. Several nodes:

@@ -3,4 +3,4 @@
 pseudo:
   callback:
     labeler:
-      filter: null
+      consistency: null

@@ -1,2 +1,2 @@
 # @package _global_
-# Filtering on: the pseudo config's consistency filter (r_max, n_min) as it is.
+# Filtering on: the pseudo config's consistency filter (pseudo.consistency) as it is.

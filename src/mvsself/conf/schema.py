@@ -1,0 +1,122 @@
+"""The config tree's schema: Hydra structured configs, registered in its ConfigStore under ``schema/``.
+
+The parameter nodes (the consistency filter, the round's inference, fusion and surface, the synthetic
+generator) are derived from the frozen dataclasses of :mod:`mvsself.params`, the one definition of their
+fields, types and defaults, plus the ``_target_`` Hydra instantiates. The YAML files pull a schema into
+their node through their defaults list (``- /schema/consistency@consistency``), so composition rejects a
+key the schema does not have and a value of the wrong type, naming the key, before any task starts.
+The values' own checks (ranges, combinations) run when the objects are instantiated.
+
+Imports neither torch nor Open3D: ``--help`` and ``--cfg job`` compose with it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Union
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from mvsself.params import ConsistencyParams, Fusion, GeneratorConfig, Inference, PoissonParams
+
+
+def _omegaconf_type(hint: Any) -> Any:
+    """``hint`` as a type OmegaConf validates: ``X | None`` -> ``Optional[X]``, ``Sequence[X]`` ->
+    ``list[X]``, a union of several types (which OmegaConf 2.3 does not check) -> ``Any``."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (Union, types.UnionType):
+        kept = [a for a in args if a is not type(None)]
+        if len(kept) > 1:
+            return Any
+        inner = _omegaconf_type(kept[0])
+        return inner | None if len(kept) < len(args) else inner
+    if origin is Sequence:
+        return list[_omegaconf_type(args[0])] if args else list
+    return hint
+
+
+def schema_of(params: type, target: str, name: str) -> type:
+    """A structured-config dataclass ``name`` with ``params``' fields and defaults, typed for OmegaConf,
+    after a ``_target_`` of ``target`` (the class that ``hydra.utils.instantiate`` builds from the node)."""
+    hints = typing.get_type_hints(params)
+    fields: list[tuple] = [("_target_", str, field(default=target))]
+    for f in dataclasses.fields(params):
+        default = (
+            field(default_factory=f.default_factory)
+            if f.default_factory is not dataclasses.MISSING
+            else field(default=f.default)
+        )
+        fields.append((f.name, _omegaconf_type(hints[f.name]), default))
+    schema = dataclasses.make_dataclass(name, fields)
+    schema.__module__ = __name__
+    return schema
+
+
+ConsistencySchema = schema_of(ConsistencyParams, "mvsself.recon.ConsistencyFilter", "ConsistencySchema")
+InferenceSchema = schema_of(Inference, "mvsself.pseudo.Inference", "InferenceSchema")
+FusionSchema = schema_of(Fusion, "mvsself.pseudo.Fusion", "FusionSchema")
+SurfaceSchema = schema_of(PoissonParams, "mvsself.recon.PoissonSurface", "SurfaceSchema")
+GeneratorSchema = schema_of(GeneratorConfig, "mvsself.data.synthetic.GeneratorConfig", "GeneratorSchema")
+
+
+@dataclass
+class LabelerSchema:
+    """``mvsself.pseudo.PseudoLabeler``: ``consistency: null`` turns filtering off, ``surface: null`` MLF."""
+
+    _target_: str = "mvsself.pseudo.PseudoLabeler"
+    label_thresholds: list[float] = MISSING
+    inference: InferenceSchema = MISSING
+    consistency: ConsistencySchema | None = MISSING
+    fusion: FusionSchema = MISSING
+    surface: SurfaceSchema | None = MISSING
+
+
+@dataclass
+class RoundsCallbackSchema:
+    """``mvsself.callbacks.PseudoLabelCallback``, the outer loop: its rounds come from the ``pseudo`` node."""
+
+    _target_: str = "mvsself.callbacks.PseudoLabelCallback"
+    root: str = MISSING
+    checkpoint_dir: str | None = MISSING
+    rounds: int = MISSING
+    epochs_per_round: int = MISSING
+    weights: str = MISSING
+    progress: bool = MISSING
+    labeler: LabelerSchema = MISSING
+
+
+@dataclass
+class PseudoSchema:
+    """The ``pseudo`` group: the self-training's rounds, the consistency filter the labels are kept by
+    (``consistency``, which the labeler refers to) and the callback that runs them. Values: conf/pseudo/."""
+
+    rounds: int = MISSING
+    epochs_per_round: int = MISSING
+    batches_per_epoch: int | None = MISSING
+    weights: str = MISSING
+    loss: str = MISSING
+    lr: float | None = MISSING
+    consistency: ConsistencySchema = MISSING
+    callback: RoundsCallbackSchema = MISSING
+
+
+SCHEMAS = {
+    "consistency": ConsistencySchema,
+    "inference": InferenceSchema,
+    "fusion": FusionSchema,
+    "surface": SurfaceSchema,
+    "generator": GeneratorSchema,
+    "pseudo": PseudoSchema,
+}
+
+
+def register_schemas() -> None:
+    """Every schema as ``schema/<name>`` in Hydra's ConfigStore (again: the same entries)."""
+    store = ConfigStore.instance()
+    for name, node in SCHEMAS.items():
+        store.store(group="schema", name=name, node=node)

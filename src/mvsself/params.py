@@ -1,0 +1,178 @@
+"""The parameter objects of the stages: frozen (or checked) dataclasses that import neither torch nor Open3D.
+
+Each is the single definition of its fields, defaults and checks. The classes that do the work extend or take
+them (:class:`~mvsself.recon.filter.ConsistencyFilter`, :class:`~mvsself.recon.surface.PoissonSurface`, the
+pseudo-label round's :class:`Inference` and :class:`Fusion`, the synthetic generator), and the config schema
+(:mod:`mvsself.conf.schema`) is derived from them, so ``--help`` and ``--cfg job`` check a config without
+loading the training code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+# The synthetic data's on-disk format; part of every generator fingerprint.
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ConsistencyParams:
+    """Multi-view consistency (see :mod:`mvsself.recon.filter`): a depth agrees with a neighbour view within
+    ``r_max`` -- scene units, or with ``relative`` a fraction of the depth -- and is kept when more than
+    ``n_min`` neighbours agree."""
+
+    r_max: float | None = 2.0
+    relative: bool = False
+    n_min: int = 2
+    # Neighbours of a view: its best `n_neighbors` source views in pair.txt (null = every other view).
+    n_neighbors: int | None = 10
+    min_confidence: float | None = None
+    pixel_max: float | None = None
+    disparity_max: float | None = None
+    average: bool = False
+    unique: bool = False
+    # Source views compared at once (bounds memory: about 80 bytes per reference pixel and view).
+    chunk_views: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("r_max", "pixel_max", "disparity_max"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be positive or null, got {value}")
+        if self.r_max is None and self.pixel_max is None and self.disparity_max is None:
+            raise ValueError("set at least one of r_max, pixel_max and disparity_max")
+        if self.n_min < 0:
+            raise ValueError(f"n_min must be >= 0, got {self.n_min}")
+        if self.n_neighbors is not None and self.n_neighbors < 1:
+            raise ValueError(f"n_neighbors must be >= 1 or null, got {self.n_neighbors}")
+        if self.min_confidence is not None and not 0 <= self.min_confidence <= 1:
+            raise ValueError(f"min_confidence must be in [0, 1] or null, got {self.min_confidence}")
+        if self.chunk_views < 1:
+            raise ValueError(f"chunk_views must be >= 1, got {self.chunk_views}")
+
+
+@dataclass(frozen=True)
+class PoissonParams:
+    """Screened Poisson (see :mod:`mvsself.recon.surface`)."""
+
+    depth: int = 9  # octree depth: the grid is at most 2^depth per side (reference: 11-12 on DTU)
+    density_quantile: float = 0.05
+    scale: float = 1.1  # reconstruction cube / bounding cube of the samples
+    point_weight: float = 4.0  # screening: how strongly the surface is pulled through the points
+    samples_per_node: float = 1.5
+    linear_fit: bool = False
+    min_points: int = 100
+    # Open3D's threads: -1 every core of the machine, "per_rank" this process's share of its node's cores
+    # (dist.cpus_per_rank: several ranks on a node each surface their own scenes at once)
+    n_threads: int | str = -1
+    max_distance: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.depth <= 16:
+            raise ValueError(f"Poisson octree depth must be in 1..16, got {self.depth}")
+        if not 0 <= self.density_quantile < 1:
+            raise ValueError(f"density_quantile must be in [0, 1), got {self.density_quantile}")
+        if self.max_distance is not None and not self.max_distance > 0:
+            raise ValueError(f"max_distance must be positive or null, got {self.max_distance}")
+        counted = isinstance(self.n_threads, int) and (self.n_threads == -1 or self.n_threads >= 1)
+        if self.n_threads != "per_rank" and not counted:
+            raise ValueError(f"n_threads must be -1, a positive integer or 'per_rank', got {self.n_threads!r}")
+
+
+@dataclass(frozen=True)
+class Inference:
+    """HRR: ``image_set="hr"`` (or a larger ``image_size``) with more levels; LRI: the training images.
+
+    ``n_levels=None`` adds ``round(log2(inference width / training width))`` levels to the
+    network's training levels (2 at 160x128 -> 5 at 1600x1200, as the paper). ``light=None``
+    uses the first test light of the data.
+    """
+
+    image_set: str = "hr"
+    image_size: Sequence[int] | None = None
+    n_levels: int | None = None
+    n_src_views: int = 4
+    light: int | None = None
+    # conv_autocast while inferring (null: the model's own; "auto": bf16 where the CPU has it natively)
+    autocast: str | None = None
+    # processes loading the images while the network runs (null: models.batch.loader_workers, none on the CPU);
+    # not a parameter of the stage's results
+    num_workers: int | None = None
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
+    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
+
+    knn: int = 20
+    voxel_size: float | None = None
+
+
+@dataclass
+class GeneratorConfig:
+    """Every size and knob of the synthetic data (scene units are DTU-like millimetres)."""
+
+    seed: int = 0
+    train_scans: list[int] = field(default_factory=lambda: [1, 2, 3])
+    val_scans: list[int] = field(default_factory=lambda: [4])
+    test_scans: list[int] = field(default_factory=lambda: [5])
+    n_views: int = 25
+    image_size: tuple[int, int] = (160, 128)  # training resolution (width, height)
+    hr_factor: int = 2  # high-resolution images are this many times larger
+    supersample: int = 1  # rays per high-resolution pixel along each axis (anti-aliasing)
+    n_lights: int = 7
+    test_light: int = 3  # the lighting written to the test layout
+    n_pair_sources: int = 10
+    fov_deg: float = 35.0  # horizontal field of view
+    distance: float = 600.0  # camera distance to the target
+    elevation_deg: tuple[float, float] = (30.0, 65.0)
+    azimuth_span_deg: float = 100.0
+    position_jitter: float = 0.03
+    ground_size: float = 500.0
+    ground_thickness: float = 10.0
+    object_radius: float = 170.0  # objects stand inside this disc
+    n_objects: tuple[int, int] = (3, 5)
+    object_size: tuple[float, float] = (40.0, 100.0)
+    max_height: float = 150.0
+    texture_scale: tuple[float, float] = (4.0, 16.0)
+    weak_texture_fraction: float = 0.25  # share of objects that are almost uniform (the paper's limitation)
+    weak_contrast: float = 0.03
+    specular: float = 0.35  # max Blinn-Phong weight: view-dependent appearance
+    noise_std: float = 0.01  # sensor noise, in [0, 1] intensity
+    gt_point_spacing: float = 1.0  # voxel size of the evaluation point cloud
+    obs_mask_resolution: float = 4.0
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(x) for x in self.image_size)
+        for name in ("elevation_deg", "n_objects", "object_size", "texture_scale"):
+            setattr(self, name, tuple(getattr(self, name)))
+        self.train_scans, self.val_scans, self.test_scans = (
+            [int(s) for s in x] for x in (self.train_scans, self.val_scans, self.test_scans)
+        )
+        scans = self.all_scans
+        if len(set(scans)) != len(scans):
+            raise ValueError(f"synthetic scan numbers must be distinct across splits, got {scans}")
+        if self.n_views < 2 or self.n_pair_sources >= self.n_views:
+            raise ValueError(
+                f"need n_views >= 2 and n_pair_sources < n_views, got {self.n_views}, {self.n_pair_sources}"
+            )
+        if self.hr_factor < 1 or self.supersample < 1 or min(self.image_size) < 8:
+            raise ValueError("hr_factor and supersample must be >= 1 and image sides >= 8 pixels")
+        if not 0 <= self.test_light < self.n_lights:
+            raise ValueError(f"test_light {self.test_light} is not one of the {self.n_lights} lights")
+
+    @property
+    def all_scans(self) -> list[int]:
+        return [*self.train_scans, *self.val_scans, *self.test_scans]
+
+    @property
+    def hr_size(self) -> tuple[int, int]:
+        return self.image_size[0] * self.hr_factor, self.image_size[1] * self.hr_factor
+
+    def fingerprint(self) -> str:
+        blob = json.dumps({"format": FORMAT_VERSION, **asdict(self)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
