@@ -37,7 +37,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from torch import nn
 
-import mvsself
+import mvsself.conf  # the package, and the config schemas registered for composing conf/ by its folder
 from mvsself.eval import fusion
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.tasks import evaluate

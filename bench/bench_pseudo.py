@@ -63,6 +63,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 
+from mvsself.conf.schema import register_schemas
 from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
@@ -202,6 +203,7 @@ def compose_config(args: argparse.Namespace):
         if getattr(args, option) is not None:
             overrides.append(f"{LABELER}.{key}={getattr(args, option)}")
     os.environ.setdefault("MVSSELF_ROOT", str(ROOT))  # paths.root_dir, as run.py sets it
+    register_schemas()  # the schemas conf/ names (composing it by its folder does not import mvsself.conf)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=overrides + list(args.overrides))
     with open_dict(cfg):
@@ -266,7 +268,7 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
         f"data {args.data}: {len(scenes)} of {len(all_scenes)} training scans ({', '.join(names)}), light {light}; "
         f"depths {depths} ({'weights ' + str(args.ckpt) if args.ckpt else f'random weights, seed {args.seed}'}); "
         f"inference {image_set} {width}x{height}, {n_levels} levels, {inference.n_src_views} sources, "
-        f"autocast {inference.autocast}; filter {labeler.filter}; fusion {labeler.fusion}; "
+        f"autocast {inference.autocast}; consistency {labeler.consistency}; fusion {labeler.fusion}; "
         f"Poisson depth {labeler.surface.depth if labeler.surface else None}; out {out_root}"
     )
 
@@ -277,7 +279,7 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
     infer_dir = StageDir(
         round_dir, "infer", {**infer_params, "bench_depths": depths}, {"weights": weights_fingerprint(net)}
     )
-    filter_params = asdict(labeler.filter) if labeler.filter else {"off": True}
+    filter_params = asdict(labeler.consistency) if labeler.consistency else {"off": True}
     filter_dir = StageDir(round_dir, "filter", filter_params, {"infer": infer_dir.fingerprint})
     meter = StageMeter(device)
     rows: list[dict] = []
@@ -295,7 +297,7 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
         return fmt_count(summary["inferred"], "views"), f"{width}x{height} L{n_levels} N{inference.n_src_views}"
 
     def filtering(scene: Scene) -> tuple[str, str]:
-        counts = filter_depths(scene, infer_dir.path, filter_dir.path, labeler.filter, device)
+        counts = filter_depths(scene, infer_dir.path, filter_dir.path, labeler.consistency, device)
         return fmt_count(len(scene.pairs), "views"), f"kept {counts['kept'] / max(counts['pixels'], 1):.1%}"
 
     stage(infer_dir, infer)
@@ -411,7 +413,7 @@ def main() -> None:
         help="the last stage to run (default: every stage)",
     )
     parser.add_argument("--out", type=Path, default=None, help="keep the round here (default: a temporary folder)")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. pseudo.r_max=1 pseudo=gpu")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. pseudo.consistency.r_max=1 pseudo=gpu")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

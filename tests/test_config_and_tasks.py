@@ -272,16 +272,16 @@ def _sweep_pseudo_rounds(tiny_synthetic, tmp_path, sweep_args: list[str]):
 @pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
 def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
     # -1: a bad job, which must not end the sweep
-    sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, ["pseudo.r_max=5,50,-1", "pseudo.n_min=0,2"])
+    sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, ["pseudo.consistency.r_max=5,50,-1", "pseudo.consistency.n_min=0,2"])
     assert len(jobs) == 6
     seen = {}
     for job in jobs:
         cfg = OmegaConf.load(job / "config.yaml")
         metrics = json.loads((job / "metrics.json").read_text())
-        if cfg.pseudo.r_max < 0:
+        if cfg.pseudo.consistency.r_max < 0:
             assert "r_max must be positive" in metrics["error"]
             continue
-        seen[(cfg.pseudo.r_max, cfg.pseudo.n_min)] = metrics["pseudo/iter1/kept_fraction"]
+        seen[(cfg.pseudo.consistency.r_max, cfg.pseudo.consistency.n_min)] = metrics["pseudo/iter1/kept_fraction"]
     assert set(seen) == {(5.0, 0), (5.0, 2), (50.0, 0), (50.0, 2)}
     # a looser filter keeps more: larger r_max, smaller n_min
     assert seen[(50.0, 0)] >= seen[(5.0, 0)] >= seen[(5.0, 2)]
@@ -289,7 +289,7 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
     summary = run_task(_compose(["task=summary", f"summary.dir={sweep_dir}"]), run_dir=tmp_path / "summary")
     assert summary["summary/jobs"] == 6 and summary["summary/failed"] == 2
     table = (sweep_dir / "summary.md").read_text()
-    assert "pseudo.r_max" in table and "pseudo.n_min" in table and "r_max must be positive" in table
+    assert "pseudo.consistency.r_max" in table and "pseudo.consistency.n_min" in table and "r_max must be positive" in table
     assert (sweep_dir / "summary.csv").read_text().count("\n") == 7
     assert (sweep_dir / "summary_heatmap.png").is_file()
 
@@ -302,14 +302,14 @@ def test_an_optuna_sweep_searches_r_max_and_n_min_by_the_optimized_metric(tiny_s
         "optimized_metric=pseudo/iter1/kept_fraction",
         "hydra.sweeper.direction=maximize",
         "hydra.sweeper.n_trials=2",
-        "pseudo.r_max=interval(5.0, 50.0)",
+        "pseudo.consistency.r_max=interval(5.0, 50.0)",
     ]
     sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, searching)
     assert len(jobs) == 2
     kept = {}
     for job in jobs:
         cfg = OmegaConf.load(job / "config.yaml")
-        assert 5.0 <= cfg.pseudo.r_max <= 50.0 and 1 <= cfg.pseudo.n_min <= 3
+        assert 5.0 <= cfg.pseudo.consistency.r_max <= 50.0 and 1 <= cfg.pseudo.consistency.n_min <= 3
         kept[job.name] = json.loads((job / "metrics.json").read_text())["pseudo/iter1/kept_fraction"]
     best = OmegaConf.load(sweep_dir / "optimization_results.yaml")
     assert best.best_value == pytest.approx(max(kept.values()))
@@ -336,7 +336,7 @@ def test_every_pseudo_preset_builds_its_callback(option, tmp_path):
     callback = instantiate(cfg.pseudo.callback)
     assert isinstance(callback, PseudoLabelCallback)
     assert callback.max_epochs == cfg.pseudo.rounds * cfg.pseudo.epochs_per_round
-    assert callback.labeler.filter.r_max == cfg.pseudo.r_max and callback.labeler.filter.n_min == cfg.pseudo.n_min
+    assert callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max and callback.labeler.consistency.n_min == cfg.pseudo.consistency.n_min
 
 
 @pytest.mark.parametrize("option", _options("sweep"))

@@ -54,7 +54,7 @@ FULL_SCALE = {
         "pseudo.callback.labeler.inference.image_set": "hr",
         "pseudo.callback.labeler.surface.depth": 11,
         "data.batch_size": 16,
-        "eval.fusion.min_confidence": 0.8,
+        "eval.consistency.min_confidence": 0.8,
     },
     "synthesis": {
         "task": "train_unsup",
@@ -85,7 +85,8 @@ FULL_SCALE = {
         "trainer.accelerator": "gpu",
         "pseudo.callback.labeler.inference.image_set": "train",
         "pseudo.callback.labeler.inference.image_size": None,
-        "pseudo.callback.labeler.filter.relative": True,
+        "pseudo.consistency.relative": True,
+        "pseudo.consistency.r_max": 0.01,
     },
 }
 ABLATION_AXES = {
@@ -228,7 +229,7 @@ def test_naming_scheme_cpu_or_full_scale(name):
         "pseudo.callback.labeler.inference.image_sets",  # ... of a dataclass field
         "data.scenes",  # an argument of another data module (Tanks), not of DTU's
         "pseudo.roundz",  # a setting nothing reads
-        "eval.fusion_r_max",
+        "eval.consistency_r_max",
     ],
 )
 def test_the_key_check_catches_ignored_keys(key):
@@ -302,10 +303,10 @@ def test_full_scale_preset_as_written(name, tmp_path):
     assert hasattr(datamodule, "train_dataloader") and datamodule.batch_size == cfg.data.batch_size
     assert sum(p.numel() for p in instantiate(cfg.model).parameters()) == 551_585
     assert instantiate(cfg.loss).synthesis == cfg.loss.synthesis
-    assert instantiate(cfg.eval.fusion).n_min == cfg.eval.fusion.n_min
+    assert instantiate(cfg.eval.consistency).n_min == cfg.eval.consistency.n_min
     if cfg.task in ("pipeline", "self_train") or FULL_SCALE[name].get("task") in ("pipeline", "self_train"):
         callback = instantiate(cfg.pseudo.callback)
-        assert callback.rounds == cfg.pseudo.rounds and callback.labeler.filter.r_max == cfg.pseudo.r_max
+        assert callback.rounds == cfg.pseudo.rounds and callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max
 
 
 @pytest.mark.parametrize("name", [n for n in PRESETS if n.startswith("ablation")])
@@ -316,9 +317,9 @@ def test_ablation_grid_is_lri_hrr_by_filtering_by_mlf(name, tmp_path):
     for cell in _sweep_cells(cfg.hydra.sweeper.params):
         job = _compose([f"experiment={name}", f"paths.output_dir={tmp_path}", *cell])
         labeler = instantiate(job.pseudo.callback.labeler)
-        seen.add((labeler.inference.image_set, labeler.filter is not None, labeler.surface is not None))
-        if labeler.filter is not None:  # "on" keeps the pseudo config's filter and surface as they are
-            assert labeler.filter.r_max == job.pseudo.r_max and labeler.filter.n_min == job.pseudo.n_min
+        seen.add((labeler.inference.image_set, labeler.consistency is not None, labeler.surface is not None))
+        if labeler.consistency is not None:  # "on" keeps the pseudo config's filter and surface as they are
+            assert labeler.consistency == instantiate(job.pseudo.consistency)
         if labeler.surface is not None:
             assert labeler.surface.depth == job.pseudo.callback.labeler.surface.depth
     assert seen == set(itertools.product(["train", "hr"], [True, False], [True, False]))
@@ -409,9 +410,10 @@ def smoke_config(name: str, tiny, run_dir: Path) -> tuple[DictConfig, str]:
         # one round of one batch; a small octree; HRR by size at twice the tiny training size
         cfg.pseudo.rounds = cfg.pseudo.epochs_per_round = cfg.pseudo.batches_per_epoch = 1
         labeler = cfg.pseudo.callback.labeler
-        if labeler.filter is not None:  # a random start network agrees with little: loosen, so pixels get labels
-            labeler.filter.r_max, labeler.filter.n_min = (0.5 if labeler.filter.relative else 50.0), 0
-            labeler.filter.min_confidence = None
+        if labeler.consistency is not None:  # a random start network agrees with little: loosen, so pixels get labels
+            consistency = cfg.pseudo.consistency
+            consistency.r_max, consistency.n_min = (0.5 if consistency.relative else 50.0), 0
+            consistency.min_confidence = None
         if labeler.surface is not None:
             labeler.surface.depth = 6
             labeler.surface.max_distance = None

@@ -253,8 +253,8 @@ TINY_SELF_TRAIN = [
     "pseudo.rounds=2",
     "pseudo.batches_per_epoch=2",
     # an untrained network: a loose filter, so that a surface and labels come out of it
-    "pseudo.r_max=50",
-    "pseudo.n_min=0",
+    "pseudo.consistency.r_max=50",
+    "pseudo.consistency.n_min=0",
     "pseudo.callback.labeler.surface.depth=6",
     "pseudo.callback.labeler.surface.min_points=10",
     "pseudo.callback.progress=false",

@@ -17,7 +17,7 @@ from support import OracleNet, tiny_datamodule
 def _labeler(**overrides):
     parts = dict(
         inference=Inference(image_set="train", n_src_views=2),
-        filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
+        consistency=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=4),
         fusion=Fusion(knn=12),
         surface=PoissonSurface(depth=7, density_quantile=0.02, min_points=100, n_threads=1),  # reproducible
     )
@@ -46,7 +46,7 @@ def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
     result = _labeler(surface=None).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert result.metrics["abs_err"] < 1e-3  # exact ground truth, filtered
     assert result.metrics["coverage"] == pytest.approx(result.metrics["kept_fraction"])
-    unfiltered = _labeler(surface=None, filter=None).run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
+    unfiltered = _labeler(surface=None, consistency=None).run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
     assert unfiltered.metrics["kept_fraction"] > result.metrics["kept_fraction"]
 
 
@@ -83,7 +83,7 @@ def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, t
     _labeler().run(net, dm, tmp_path / "r", progress=False)
     infer_manifest = (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns
     surface_before = (tmp_path / "r" / "surface" / "manifest.json").read_text()
-    _labeler(filter=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(net, dm, tmp_path / "r", progress=False)
+    _labeler(consistency=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(net, dm, tmp_path / "r", progress=False)
     assert (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns == infer_manifest
     assert (tmp_path / "r" / "surface" / "manifest.json").read_text() != surface_before
 
@@ -93,7 +93,7 @@ def test_a_scene_with_nothing_left_keeps_its_previous_labels(tiny_synthetic, tmp
     scene = dm.scenes("train")[0]
     good = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
     # every depth off by a different amount per view: nothing is consistent, no points, no surface
-    wrong = _labeler(filter=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4))
+    wrong = _labeler(consistency=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4))
     noisy = OracleNet(scene)
     for i, (T, depth) in enumerate(noisy.views):
         noisy.views[i] = (T, np.where(depth > 0, depth + 7.0 * i, 0).astype(np.float32))
@@ -192,12 +192,12 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     fusing = ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None, average=True, unique=True)
-    result = _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    result = _labeler(surface=None, consistency=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     # the averaged re-projections of exact depths are bilinear reads: exact on planes, within 0.1 at slants
     assert result.metrics["abs_err"] < 0.1
     assert result.metrics["model_abs_err"] < 1e-3  # the oracle's own depths, on the same pixels
     assert abs(result.metrics["median_bias"]) < 0.05 and abs(result.metrics["model_median_bias"]) < 1e-3
-    every = _labeler(surface=None, filter=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
+    every = _labeler(surface=None, consistency=ConsistencyFilter(r_max=1.0, n_min=1, n_neighbors=None))
     plain = every.run(OracleNet(scene), dm, tmp_path / "p", progress=False)
     assert result.metrics["kept_fraction"] < plain.metrics["kept_fraction"]  # pixels used once
     filtered = sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))
@@ -205,5 +205,5 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     filtered[-1].unlink()  # killed before the scene's last view was written: the rerun redoes the scene in order
     manifest = tmp_path / "r" / "filter" / "manifest.json"
     manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "complete": False}))
-    _labeler(surface=None, filter=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
+    _labeler(surface=None, consistency=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert {p.name: p.read_bytes() for p in sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))} == before
