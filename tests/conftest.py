@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 import mvsself.conf  # noqa: F401  (registers the config schemas that composing conf/ by its folder needs)
+
 from support import SHARED_DATA, tiny_generator
 
 

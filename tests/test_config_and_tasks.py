@@ -272,7 +272,9 @@ def _sweep_pseudo_rounds(tiny_synthetic, tmp_path, sweep_args: list[str]):
 @pytest.mark.slow  # minutes: `make test-slow` (CI runs it after `make test`)
 def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp_path):
     # -1: a bad job, which must not end the sweep
-    sweep_dir, jobs = _sweep_pseudo_rounds(tiny_synthetic, tmp_path, ["pseudo.consistency.r_max=5,50,-1", "pseudo.consistency.n_min=0,2"])
+    sweep_dir, jobs = _sweep_pseudo_rounds(
+        tiny_synthetic, tmp_path, ["pseudo.consistency.r_max=5,50,-1", "pseudo.consistency.n_min=0,2"]
+    )
     assert len(jobs) == 6
     seen = {}
     for job in jobs:
@@ -289,7 +291,11 @@ def test_pseudo_task_sweeps_r_max_and_n_min_one_job_per_pair(tiny_synthetic, tmp
     summary = run_task(_compose(["task=summary", f"summary.dir={sweep_dir}"]), run_dir=tmp_path / "summary")
     assert summary["summary/jobs"] == 6 and summary["summary/failed"] == 2
     table = (sweep_dir / "summary.md").read_text()
-    assert "pseudo.consistency.r_max" in table and "pseudo.consistency.n_min" in table and "r_max must be positive" in table
+    assert (
+        "pseudo.consistency.r_max" in table
+        and "pseudo.consistency.n_min" in table
+        and "r_max must be positive" in table
+    )
     assert (sweep_dir / "summary.csv").read_text().count("\n") == 7
     assert (sweep_dir / "summary_heatmap.png").is_file()
 
@@ -336,7 +342,10 @@ def test_every_pseudo_preset_builds_its_callback(option, tmp_path):
     callback = instantiate(cfg.pseudo.callback)
     assert isinstance(callback, PseudoLabelCallback)
     assert callback.max_epochs == cfg.pseudo.rounds * cfg.pseudo.epochs_per_round
-    assert callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max and callback.labeler.consistency.n_min == cfg.pseudo.consistency.n_min
+    assert (
+        callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max
+        and callback.labeler.consistency.n_min == cfg.pseudo.consistency.n_min
+    )
 
 
 @pytest.mark.parametrize("option", _options("sweep"))

@@ -306,7 +306,9 @@ def test_full_scale_preset_as_written(name, tmp_path):
     assert instantiate(cfg.eval.consistency).n_min == cfg.eval.consistency.n_min
     if cfg.task in ("pipeline", "self_train") or FULL_SCALE[name].get("task") in ("pipeline", "self_train"):
         callback = instantiate(cfg.pseudo.callback)
-        assert callback.rounds == cfg.pseudo.rounds and callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max
+        assert (
+            callback.rounds == cfg.pseudo.rounds and callback.labeler.consistency.r_max == cfg.pseudo.consistency.r_max
+        )
 
 
 @pytest.mark.parametrize("name", [n for n in PRESETS if n.startswith("ablation")])

@@ -22,7 +22,9 @@ def test_each_metric_has_its_own_panel_and_axis_and_gaps_stay_gaps(tmp_path):
 
 def test_heatmap_labels_axes_and_every_cell_and_marks_failed_ones(tmp_path):
     grid = np.array([[0.5, 0.4], [np.nan, 0.2]])
-    figure = heatmap_figure(grid, ["1", "2"], ["1", "2"], "pseudo.consistency.r_max", "pseudo.consistency.n_min", "coverage")
+    figure = heatmap_figure(
+        grid, ["1", "2"], ["1", "2"], "pseudo.consistency.r_max", "pseudo.consistency.n_min", "coverage"
+    )
     (axes, _colorbar) = figure.get_axes()
     assert axes.get_xlabel() == "pseudo.consistency.n_min" and axes.get_ylabel() == "pseudo.consistency.r_max"
     assert axes.get_title() == "coverage"

@@ -15,10 +15,27 @@ def _job(root, n, overrides, metrics=None):
 
 
 def test_summary_lists_every_job_and_says_which_failed(tmp_path):
-    _job(tmp_path, 0, ["task=pseudo", "pseudo.consistency.r_max=1", "pseudo.consistency.n_min=1"], {"pseudo/iter1/coverage": 0.5})
-    _job(tmp_path, 1, ["task=pseudo", "pseudo.consistency.r_max=1", "pseudo.consistency.n_min=2"], {"pseudo/iter1/coverage": 0.4})
-    _job(tmp_path, 2, ["task=pseudo", "pseudo.consistency.r_max=2", "pseudo.consistency.n_min=1"], {"error": "ValueError: bad", "time/x_s": 1})
-    _job(tmp_path, 10, ["task=pseudo", "pseudo.consistency.r_max=2", "pseudo.consistency.n_min=2"])  # killed: no metrics
+    _job(
+        tmp_path,
+        0,
+        ["task=pseudo", "pseudo.consistency.r_max=1", "pseudo.consistency.n_min=1"],
+        {"pseudo/iter1/coverage": 0.5},
+    )
+    _job(
+        tmp_path,
+        1,
+        ["task=pseudo", "pseudo.consistency.r_max=1", "pseudo.consistency.n_min=2"],
+        {"pseudo/iter1/coverage": 0.4},
+    )
+    _job(
+        tmp_path,
+        2,
+        ["task=pseudo", "pseudo.consistency.r_max=2", "pseudo.consistency.n_min=1"],
+        {"error": "ValueError: bad", "time/x_s": 1},
+    )
+    _job(
+        tmp_path, 10, ["task=pseudo", "pseudo.consistency.r_max=2", "pseudo.consistency.n_min=2"]
+    )  # killed: no metrics
     jobs = read_jobs(tmp_path)
     assert [j.name for j in jobs] == ["0", "1", "2", "10"]  # numeric order
     assert swept_parameters(jobs) == ["pseudo.consistency.r_max", "pseudo.consistency.n_min"]

@@ -46,7 +46,9 @@ def test_without_mlf_labels_are_the_filtered_depths(tiny_synthetic, tmp_path):
     result = _labeler(surface=None).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert result.metrics["abs_err"] < 1e-3  # exact ground truth, filtered
     assert result.metrics["coverage"] == pytest.approx(result.metrics["kept_fraction"])
-    unfiltered = _labeler(surface=None, consistency=None).run(OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False)
+    unfiltered = _labeler(surface=None, consistency=None).run(
+        OracleNet(scene, noise=0), dm, tmp_path / "u", progress=False
+    )
     assert unfiltered.metrics["kept_fraction"] > result.metrics["kept_fraction"]
 
 
@@ -83,7 +85,9 @@ def test_changed_parameters_redo_that_stage_and_the_ones_after(tiny_synthetic, t
     _labeler().run(net, dm, tmp_path / "r", progress=False)
     infer_manifest = (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns
     surface_before = (tmp_path / "r" / "surface" / "manifest.json").read_text()
-    _labeler(consistency=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(net, dm, tmp_path / "r", progress=False)
+    _labeler(consistency=ConsistencyFilter(r_max=2.0, n_min=1, n_neighbors=4)).run(
+        net, dm, tmp_path / "r", progress=False
+    )
     assert (tmp_path / "r" / "infer" / "manifest.json").stat().st_mtime_ns == infer_manifest
     assert (tmp_path / "r" / "surface" / "manifest.json").read_text() != surface_before
 
