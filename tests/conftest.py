@@ -6,8 +6,6 @@ from pathlib import Path
 
 import pytest
 
-import mvsself.conf  # noqa: F401  (registers the config schemas that composing conf/ by its folder needs)
-
 from support import SHARED_DATA, tiny_generator
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torch import nn
 
+import mvsself.conf  # noqa: F401  (registers the schemas the configs name: composing CONF by its folder needs them)
 from mvsself.data.transforms import resize_depth
 from mvsself.io import read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
