@@ -36,6 +36,7 @@ from mvsself.io import (
     write_ply,
 )
 from mvsself.models.batch import predict_views
+from mvsself.params import Fusion, Inference
 from mvsself.pseudo.layout import RoundLayout
 from mvsself.pseudo.runner import Stage, unwritten
 from mvsself.recon.filter import DepthMaps, FusedView, Pairs
@@ -46,36 +47,6 @@ from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 from mvsself.types import Camera, Scene
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Inference:
-    """HRR: ``image_set="hr"`` (or a larger ``image_size``) with more levels; LRI: the training images.
-
-    ``n_levels=None`` adds ``round(log2(inference width / training width))`` levels to the
-    network's training levels (2 at 160x128 -> 5 at 1600x1200, as the paper). ``light=None``
-    uses the first test light of the data.
-    """
-
-    image_set: str = "hr"
-    image_size: Sequence[int] | None = None
-    n_levels: int | None = None
-    n_src_views: int = 4
-    light: int | None = None
-    # conv_autocast while inferring (null: the model's own; "auto": bf16 where the CPU has it natively)
-    autocast: str | None = None
-    # processes loading the images while the network runs (null: models.batch.loader_workers, none on the CPU);
-    # not a parameter of the stage's results
-    num_workers: int | None = None
-
-
-@dataclass(frozen=True)
-class Fusion:
-    """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
-    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
-
-    knn: int = 20
-    voxel_size: float | None = None
 
 
 class DepthFilter(Protocol):
