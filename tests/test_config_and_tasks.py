@@ -77,6 +77,16 @@ def test_cfg_job_shows_the_groups():
             assert f"{group}:" in help_text
 
 
+def test_the_command_line_imports_neither_torch_nor_lightning_until_a_task_runs():
+    # --help and --cfg answer without them (seconds saved on every call); a task's module brings them
+    check = (
+        "import sys, mvsself.cli, mvsself.tasks, mvsself.tasks.devices; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'lightning', 'pytorch_lightning')))"
+    )
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_generate_task_writes_dataset_config_and_metrics(tmp_path):
     data = tmp_path / "data"
     cfg = _compose(

@@ -2,6 +2,9 @@
 
 The configs ship inside the package (``pkg://mvsself.conf``); a user's own config folder joins them with
 Hydra's search path, ``mvsself --config-dir my_conf experiment=mine``, without touching the package.
+
+Importing this module imports neither torch nor Lightning (``--help`` and ``--cfg`` answer without them): the
+task's module brings them when :func:`~mvsself.tasks.runner.run_task` runs it.
 """
 
 from __future__ import annotations
@@ -14,14 +17,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from mvsself.io.errors import MVSFormatError
-from mvsself.tasks import run_task
 from mvsself.tasks.devices import check_launch
-from mvsself.tasks.runner import objective
-
-# A file the user gave that is missing or not what it should be: its message names the file and says what is
-# wrong, so a traceback would only bury it.
-INPUT_ERRORS = (MVSFormatError, FileNotFoundError)
+from mvsself.tasks.runner import objective, run_task
 
 
 @hydra.main(version_base="1.3", config_path="pkg://mvsself.conf", config_name="config")
@@ -31,7 +28,7 @@ def main(cfg: DictConfig) -> float | None:
         metrics = run_task(cfg)
     except Exception as error:
         if HydraConfig.get().mode != RunMode.MULTIRUN:
-            if isinstance(error, INPUT_ERRORS):
+            if is_input_error(error):
                 logging.getLogger("mvsself").error("%s", error)
                 sys.exit(2)
             raise
@@ -39,3 +36,11 @@ def main(cfg: DictConfig) -> float | None:
         logging.getLogger("mvsself").exception("job %s failed", HydraConfig.get().job.num)
         metrics = {}
     return objective(cfg, metrics)  # what an optimising sweeper (optuna) reads
+
+
+def is_input_error(error: BaseException) -> bool:
+    """A file the user gave that is missing or not what it should be: its message names the file and says what
+    is wrong, so a traceback would only bury it."""
+    from mvsself.io.errors import MVSFormatError  # the io package loads torch: imported once a task has run
+
+    return isinstance(error, MVSFormatError | FileNotFoundError)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 
-import torch
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
@@ -54,7 +53,8 @@ def check_training_devices(cfg: DictConfig) -> None:
     trainer = cfg.get("trainer") or {}
     precision = training_precision(trainer)
     conv = (cfg.get("model") or {}).get("conv_autocast")
-    if conv not in (None, "auto") and getattr(torch, str(conv), None) is torch.float16 and precision != "16-mixed":
+    float16 = conv not in (None, "auto") and getattr(_torch(), str(conv), None) is _torch().float16
+    if float16 and precision != "16-mixed":
         raise ValueError(
             f"model.conv_autocast={conv} does not train: float16 gradients underflow without a gradient scaler, "
             "and none runs here. Train with model.conv_autocast=bfloat16 (or auto), or with "
@@ -111,7 +111,7 @@ def is_ddp(trainer: DictConfig | dict | None) -> bool:
     if isinstance(devices, str) and devices not in ("auto", "-1"):
         devices = [d for d in devices.split(",") if d.strip()] if "," in devices else int(devices)
     if devices in ("auto", "-1", -1):  # every visible GPU
-        devices = torch.cuda.device_count() if trains_on_cuda(trainer) else 1
+        devices = _torch().cuda.device_count() if trains_on_cuda(trainer) else 1
     count = devices if isinstance(devices, int) else len(devices)
     return count * nodes > 1
 
@@ -119,7 +119,15 @@ def is_ddp(trainer: DictConfig | dict | None) -> bool:
 def trains_on_cuda(trainer: DictConfig | dict) -> bool:
     """Whether Lightning will put this trainer on CUDA GPUs (``gpu`` / ``cuda``, or ``auto`` with one here)."""
     accelerator = str(trainer.get("accelerator") or "auto")
-    return accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
+    return accelerator in ("gpu", "cuda") or (accelerator == "auto" and _torch().cuda.is_available())
+
+
+def _torch():
+    """torch, imported by the few checks that ask it and not with this module: the command line checks a
+    launch (:func:`check_launch`) before any task, and without it."""
+    import torch
+
+    return torch
 
 
 def trainer_settings(cfg: DictConfig) -> dict:

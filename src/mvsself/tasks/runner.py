@@ -1,7 +1,12 @@
-"""Dispatch a task by name inside its run folder, and always leave ``metrics.json`` behind."""
+"""Dispatch a task by name inside its run folder, and always leave ``metrics.json`` behind.
+
+Importing this module imports neither torch nor Lightning, so that the command line's ``--help`` and ``--cfg``
+answer at once: a task's module, and the libraries it needs with it, is imported when :func:`run_task` runs it.
+"""
 
 from __future__ import annotations
 
+import importlib
 import json
 import logging
 import math
@@ -9,41 +14,38 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
-
-from mvsself import dist
-from mvsself.callbacks.pseudo_label import WEIGHTS
-from mvsself.io import atomic_write, exclusive_lock
-from mvsself.losses.pseudo import KINDS as PSEUDO_LOSSES
-from mvsself.tasks.control import control
-from mvsself.tasks.devices import check_training_devices
-from mvsself.tasks.evaluate import evaluate
-from mvsself.tasks.generate import generate
-from mvsself.tasks.pipeline import pipeline
-from mvsself.tasks.self_train import pseudo, self_train, train_sup
-from mvsself.tasks.summary import summary
-from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
 
 Task = Callable[[DictConfig, Path, dict], None]
 
-TASKS: dict[str, Task] = {
-    "generate": generate,
-    "train_unsup": train_unsup,
-    "train_sup": train_sup,
-    "self_train": self_train,
-    "pseudo": pseudo,
-    "eval": evaluate,
-    "summary": summary,
-    "pipeline": pipeline,
-    "control": control,
+# every task's function as "module:function", imported when the task runs
+TASKS: dict[str, str] = {
+    "generate": "mvsself.tasks.generate:generate",
+    "train_unsup": "mvsself.tasks.train:train_unsup",
+    "train_sup": "mvsself.tasks.self_train:train_sup",
+    "self_train": "mvsself.tasks.self_train:self_train",
+    "pseudo": "mvsself.tasks.self_train:pseudo",
+    "eval": "mvsself.tasks.evaluate:evaluate",
+    "summary": "mvsself.tasks.summary:summary",
+    "pipeline": "mvsself.tasks.pipeline:pipeline",
+    "control": "mvsself.tasks.control:control",
 }
+
+
+def task_function(name: str) -> Task:
+    """The function of the task ``name`` (its module imported now); a ``ValueError`` for an unknown name."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}")
+    module, function = TASKS[name].split(":")
+    return getattr(importlib.import_module(module), function)
 
 
 def write_metrics(run_dir: Path, metrics: dict) -> Path:
     """``metrics.json``: one flat object of final values (non-finite numbers become null)."""
+    from mvsself.io import atomic_write
+
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in sorted(metrics.items())}
     path = run_dir / "metrics.json"
     with atomic_write(path, "w") as f:
@@ -57,6 +59,10 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     Tasks add their final values to a shared ``metrics`` dict as they go, so a task that
     fails part-way still leaves what it measured (and the composed config) in its folder.
     """
+    task = task_function(cfg.task)
+    from mvsself import dist
+    from mvsself.io import exclusive_lock
+
     check_config(cfg)
     if run_dir is None:
         run_dir = Path(cfg.paths.output_dir)
@@ -68,13 +74,13 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     try:
         if dist.launched_as_rank_zero():
             with exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
-                metrics = _run_locked(cfg, run_dir)
+                metrics = _run_locked(task, cfg, run_dir)
         else:
             # another rank of a multi-process run: rank 0 holds the folder's lock and writes config and metrics
             # (the tasks write checkpoints, pseudo labels and reports from rank 0; each rank evaluates its share)
-            L.seed_everything(cfg.seed, workers=True, verbose=False)
+            _seed_everything(cfg.seed)
             metrics = {}
-            TASKS[cfg.task](cfg, run_dir, metrics)
+            task(cfg, run_dir, metrics)
         finished = True
         return metrics
     finally:
@@ -83,6 +89,10 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
 def check_config(cfg: DictConfig) -> None:
     """The choices a task reads late (self-training starts after the initialisation), checked before any work."""
+    from mvsself.callbacks.pseudo_label import WEIGHTS
+    from mvsself.losses.pseudo import KINDS as PSEUDO_LOSSES
+    from mvsself.tasks.devices import check_training_devices
+
     if cfg.task not in TASKS:
         raise ValueError(f"unknown task {cfg.task!r}; expected one of {sorted(TASKS)}")
     pseudo = cfg.get("pseudo") or {}
@@ -106,14 +116,23 @@ def objective(cfg: DictConfig, metrics: dict) -> float | None:
     return float(value)
 
 
-def _run_locked(cfg: DictConfig, run_dir: Path) -> dict:
+def _seed_everything(seed: int) -> None:
+    """Python's, NumPy's and torch's generators seeded, and the loading workers' from them (Lightning's)."""
+    import lightning as L
+
+    L.seed_everything(seed, workers=True, verbose=False)
+
+
+def _run_locked(task: Task, cfg: DictConfig, run_dir: Path) -> dict:
+    from mvsself.io import atomic_write
+
     with atomic_write(run_dir / "config.yaml", "w") as f:
         f.write(OmegaConf.to_yaml(cfg, resolve=True))
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    _seed_everything(cfg.seed)
     metrics: dict = {}
     start = time.perf_counter()
     try:
-        TASKS[cfg.task](cfg, run_dir, metrics)
+        task(cfg, run_dir, metrics)
     except BaseException as error:
         metrics["error"] = f"{type(error).__name__}: {error}"
         raise
