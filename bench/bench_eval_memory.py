@@ -41,7 +41,7 @@ import mvsself
 from mvsself.eval import fusion
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.tasks import evaluate
-from mvsself.tasks.stages import build_datamodule
+from mvsself.tasks.building import build_datamodule
 
 CONF = Path(mvsself.__file__).resolve().parent / "conf"
 MiB = 2**20

@@ -69,8 +69,7 @@ from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.pseudo import PseudoLabeler, StageDir, inference_levels
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.pseudo.stages import filter_depths, fuse_scene, infer_depths, label_scene, surface_scene
-from mvsself.tasks.stages import build_datamodule
-from mvsself.tasks.train import build_net
+from mvsself.tasks.building import build_datamodule, build_net
 from mvsself.types import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -244,7 +243,7 @@ def run(args: argparse.Namespace, out_root: Path) -> list[dict]:
         raise SystemExit(f"--depths {depths} needs ground-truth depth maps; this data has none (use --depths net)")
 
     torch.manual_seed(args.seed)
-    net = build_net(cfg).to(device)
+    net = build_net(cfg, ckpt=cfg.ckpt).to(device)
     model = OracleDepth(net, run_net=depths == "oracle") if depths in ("oracle", "gt") else net
     light = labeler._light(datamodule, all_scenes)
     names = [s.name for s in scenes]

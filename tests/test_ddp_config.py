@@ -74,12 +74,12 @@ def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypat
     import time
 
     from mvsself.io import LockBusyError, exclusive_lock
-    from mvsself.tasks import stages
+    from mvsself.tasks import launching
 
     from support import tiny_datamodule, tiny_generator
 
     root = tmp_path / "synthetic"  # not generated yet: rank 0 would be generating it
-    monkeypatch.setattr(stages, "build_datamodule", lambda cfg: tiny_datamodule((root, tiny_generator())))
+    monkeypatch.setattr(launching, "build_datamodule", lambda cfg: tiny_datamodule((root, tiny_generator())))
     monkeypatch.delenv("RANK", raising=False)
     locked, release = threading.Event(), threading.Event()
     root.mkdir()
@@ -94,11 +94,11 @@ def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypat
     assert locked.wait(10)
     try:
         with pytest.raises(LockBusyError, match="generating synthetic data"):
-            stages.prepare_data(None, {})
+            launching.prepare_data(None, {})
         monkeypatch.setenv("RANK", "1")
         threading.Timer(1.0, release.set).start()
         start = time.monotonic()
-        assert stages.prepare_data(None, {}).scenes("train")
+        assert launching.prepare_data(None, {}).scenes("train")
         assert time.monotonic() - start >= 0.9
     finally:
         release.set()
@@ -120,7 +120,7 @@ def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypat
 def test_evaluation_runs_on_this_processs_gpu_when_the_trainer_trains_on_gpus(monkeypatch, overrides, env, expected):
     import torch
 
-    from mvsself.tasks.stages import evaluation_device
+    from mvsself.tasks.launching import evaluation_device
 
     for name in ("LOCAL_RANK", "SLURM_NTASKS", "SLURM_LOCALID"):
         monkeypatch.delenv(name, raising=False)

@@ -11,7 +11,7 @@ from torch import nn
 from mvsself.eval import fusion
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.tasks import evaluate
-from mvsself.tasks.stages import build_datamodule
+from mvsself.tasks.building import build_datamodule
 
 from support import CONF, generator_overrides, tiny_generator
 

@@ -411,12 +411,12 @@ def _fit(job: dict) -> dict:
 def _eval(job: dict) -> dict:
     from hydra import compose, initialize_config_dir
 
-    from mvsself.tasks import evaluate, run_task, stages
+    from mvsself.tasks import evaluate, held_out, run_task
 
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=job["overrides"])
     shares: dict = {}
-    predict, held_out = evaluate.predict_depths, stages.evaluate_depth
+    predict, held_out = evaluate.predict_depths, held_out.evaluate_depth
 
     def predicting(*args, **kwargs):
         shares.setdefault("test_views", []).extend(kwargs["indices"])  # one call per test scan
@@ -426,7 +426,7 @@ def _eval(job: dict) -> dict:
         shares["held_out_views"] = len(loader.dataset)
         return held_out(net, loader, *args, **kwargs)
 
-    evaluate.predict_depths, stages.evaluate_depth = predicting, on_held_out
+    evaluate.predict_depths, held_out.evaluate_depth = predicting, on_held_out
     metrics = run_task(cfg, Path(job["run_dir"]))
     return {
         "metrics": _without_times(metrics),

@@ -30,10 +30,11 @@ from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
 from mvsself.models.checkpoint import weights_path
+from mvsself.tasks.building import build_system, build_trainer
+from mvsself.tasks.launching import prepare_data, save_weights
 from mvsself.tasks.pipeline import evaluate_stages
-from mvsself.tasks.self_train import self_train
-from mvsself.tasks.stages import build_trainer, prepare_data, save_weights
-from mvsself.tasks.train import build_system, train_unsup
+from mvsself.tasks.self_train import self_train_from
+from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
 
@@ -56,13 +57,10 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
             train_unsup(cfg, run_dir, {}, evaluate=False)
     metrics["time/init_s"] = time.perf_counter() - start
 
-    arm_cfg = cfg.copy()
-    with open_dict(arm_cfg):
-        arm_cfg.ckpt = str(init)
     models = {"init": init} if cfg.control.evaluate_init else {}
     for arm in ARMS:
         start = time.perf_counter()
-        models[arm] = _train_arm(arm_cfg, run_dir, arm, steps, metrics)
+        models[arm] = _train_arm(cfg, run_dir, arm, init, steps, metrics)
         metrics[f"time/{arm}_s"] = time.perf_counter() - start
 
     evaluate_stages(cfg, models, run_dir, metrics)
@@ -87,8 +85,8 @@ def gap_closed(metrics: dict) -> dict[str, float]:
     return out
 
 
-def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: dict) -> Path:
-    """The arm's weights, trained for ``steps`` from ``cfg.ckpt`` unless a finished file is there."""
+def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int, metrics: dict) -> Path:
+    """The arm's weights, trained for ``steps`` from the weights in ``init`` unless a finished file is there."""
     path = weights_path(run_dir / "checkpoints" / ("iter1.pt" if arm == "labels" else f"control_{arm}.pt"))
     round_metrics = run_dir / "pseudo" / "control_labels.json"  # the round's measures, kept for a rerun
     if path.is_file():
@@ -104,7 +102,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
             arm_cfg.pseudo.rounds = 1
             arm_cfg.pseudo.batches_per_epoch = steps
         trained: dict = {}
-        self_train(arm_cfg, run_dir, trained, evaluate=False)
+        self_train_from(arm_cfg, run_dir, trained, init, evaluate=False)
         measured = {k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k}
         metrics.update(measured)
         dist.on_rank_zero(lambda: _write_json(round_metrics, measured))
@@ -115,7 +113,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
             arm_cfg.data.depth_source.train = "gt"
     datamodule = prepare_data(arm_cfg, {})
     system = "unsupervised" if arm == "unsup" else "pseudo_supervised"
-    module = build_system(arm_cfg, system, **({"optimizer": {"lr": lr}} if lr is not None else {}))
+    module = build_system(arm_cfg, system, ckpt=init, **({"optimizer": {"lr": lr}} if lr is not None else {}))
     trainer = build_trainer(
         arm_cfg, stage=f"control_{arm}", max_steps=steps, max_epochs=-1, limit_val_batches=0, num_sanity_val_steps=0
     )

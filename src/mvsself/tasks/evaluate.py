@@ -36,8 +36,9 @@ from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
 from mvsself.recon.filter import FusedView
-from mvsself.tasks.stages import evaluate_held_out, join_launch, prepare_data
-from mvsself.tasks.train import build_net
+from mvsself.tasks.building import build_net
+from mvsself.tasks.held_out import evaluate_held_out
+from mvsself.tasks.launching import join_launch, prepare_data
 from mvsself.types import EvalGroundTruth, Scene
 
 log = logging.getLogger(__name__)
@@ -270,7 +271,7 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
         raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
     datamodule = prepare_data(cfg, metrics)
     join_launch(cfg)  # under torchrun: each process its share of the views and scans
-    net = build_net(cfg)
+    net = build_net(cfg, ckpt=cfg.ckpt)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
     metrics.update(result)
     stage = {f"eval/{k}": v for k, v in result.items()}

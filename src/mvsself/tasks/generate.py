@@ -7,7 +7,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from mvsself.data import SyntheticDataModule
-from mvsself.tasks.stages import build_datamodule
+from mvsself.tasks.building import build_datamodule
 
 
 def generate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from mvsself import dist
 from mvsself.data.datamodules import MVSDataModule
@@ -27,8 +27,8 @@ from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
-from mvsself.tasks.self_train import self_train
-from mvsself.tasks.stages import prepare_data
+from mvsself.tasks.launching import prepare_data
+from mvsself.tasks.self_train import self_train_from
 from mvsself.tasks.train import train_unsup
 
 log = logging.getLogger(__name__)
@@ -47,11 +47,8 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     metrics["time/init_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    self_cfg = cfg.copy()
-    with open_dict(self_cfg):
-        self_cfg.ckpt = str(init_ckpt)
     trained: dict = {}
-    self_train(self_cfg, run_dir, trained, evaluate=False)
+    self_train_from(cfg, run_dir, trained, init_ckpt, evaluate=False)
     metrics.update({k: v for k, v in trained.items() if k.startswith(("pseudo/", "time/"))})
     metrics["time/self_train_s"] = time.perf_counter() - start
 

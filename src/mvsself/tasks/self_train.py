@@ -11,19 +11,28 @@ import hydra
 from omegaconf import DictConfig
 
 from mvsself.callbacks import PseudoLabelCallback
-from mvsself.tasks.stages import build_trainer, evaluate_held_out, join_launch, prepare_data, save_weights
-from mvsself.tasks.train import build_net, build_system
+from mvsself.tasks.building import build_net, build_system, build_trainer
+from mvsself.tasks.held_out import evaluate_held_out
+from mvsself.tasks.launching import join_launch, prepare_data, save_weights
 
 log = logging.getLogger(__name__)
 
 
-def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
-    """``evaluate``: the held-out error after training (the pipeline scores every stage itself)."""
+def self_train(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    """task=self_train: from the weights in ``cfg.ckpt``; the held-out error after training."""
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
+    self_train_from(cfg, run_dir, metrics, cfg.ckpt or None)
+
+
+def self_train_from(
+    cfg: DictConfig, run_dir: Path, metrics: dict, init: str | Path | None, evaluate: bool = True
+) -> None:
+    """Self-training from the weights in the file ``init`` (``None``: a random initialisation). ``evaluate``:
+    the held-out error after training (the pipeline scores every stage itself)."""
     datamodule = prepare_data(cfg, metrics)
     lr = cfg.pseudo.get("lr")  # self-training's own learning rate, if set
-    module = build_system(cfg, "pseudo_supervised", **({"optimizer": {"lr": lr}} if lr is not None else {}))
+    module = build_system(cfg, "pseudo_supervised", ckpt=init, **({"optimizer": {"lr": lr}} if lr is not None else {}))
     net = module.net
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     trainer = build_trainer(
@@ -50,7 +59,7 @@ def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     datamodule = prepare_data(cfg, metrics)
     if datamodule.depth_source["train"] != "gt":
         raise ValueError("task=train_sup trains on ground truth: set data.depth_source.train=gt")
-    module = build_system(cfg, "pseudo_supervised")
+    module = build_system(cfg, "pseudo_supervised", ckpt=cfg.ckpt)
     net = module.net
     trainer = build_trainer(cfg, stage="sup")
     trainer.fit(module, datamodule=datamodule)
@@ -62,7 +71,7 @@ def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=pseudo makes labels with a trained network: give ckpt=PATH")
     datamodule = prepare_data(cfg, metrics)
-    net = build_net(cfg).to(join_launch(cfg))  # under torchrun: each process its share of the round
+    net = build_net(cfg, ckpt=cfg.ckpt).to(join_launch(cfg))  # under torchrun: each process its share of the round
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)
     result = callback.labeler.run(net, datamodule, callback.round_dir(1))
     metrics.update({f"pseudo/iter1/{k}": v for k, v in result.metrics.items()})
