@@ -30,6 +30,7 @@ from mvsself.io.errors import MVSFormatError
 from mvsself.models.cvp_mvsnet import CVPMVSNet
 
 __all__ = [
+    "checked_state_dict",
     "extract_state_dict",
     "load_reference_checkpoint",
     "load_weights",
@@ -112,30 +113,37 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise MVSFormatError(path, f"not a PyTorch checkpoint of plain tensors (torch.load: {kind})") from None
 
 
-def load_weights(net: torch.nn.Module, path: str | Path, prefix: str | None = None) -> torch.nn.Module:
-    """``net`` loaded strictly from the checkpoint file ``path`` (any format :func:`extract_state_dict`
-    reads); errors name the file and what is wrong (no CVP-MVSNet weights, missing or unexpected keys,
-    other shapes: another architecture)."""
+def checked_state_dict(net: torch.nn.Module, path: str | Path, prefix: str | None = None) -> dict[str, Tensor]:
+    """The network state dict in the checkpoint file ``path`` (any format :func:`extract_state_dict` reads),
+    checked to load strictly into ``net``: errors name the file and what is wrong (no CVP-MVSNet weights,
+    missing or unexpected keys, other shapes: another architecture). ``net`` may be on the meta device: only
+    its keys and shapes are compared."""
     checkpoint = read_checkpoint(path)
     try:
         state = extract_state_dict(checkpoint, prefix)
     except (KeyError, TypeError) as error:
         raise MVSFormatError(path, f"not a CVP-MVSNet checkpoint: {error.args[0]}") from None
-    missing = sorted(set(net.state_dict()) - set(state))
-    unexpected = sorted(set(state) - set(net.state_dict()))
+    expected = net.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
         parts = [f"{len(missing)} missing ({', '.join(missing[:3])}...)" if missing else ""]
         parts += [f"{len(unexpected)} unexpected ({', '.join(unexpected[:3])}...)" if unexpected else ""]
         raise MVSFormatError(path, f"weights of another architecture: keys {'; '.join(p for p in parts if p)}")
-    shapes = [k for k, v in net.state_dict().items() if tuple(state[k].shape) != tuple(v.shape)]
+    shapes = [k for k, v in expected.items() if tuple(state[k].shape) != tuple(v.shape)]
     if shapes:
         k = shapes[0]
         raise MVSFormatError(
             path,
             f"weights of another architecture: {len(shapes)} tensors of other shapes, e.g. {k} "
-            f"{tuple(state[k].shape)} instead of {tuple(net.state_dict()[k].shape)} (check the model config)",
+            f"{tuple(state[k].shape)} instead of {tuple(expected[k].shape)} (check the model config)",
         )
-    net.load_state_dict(state, strict=True)
+    return state
+
+
+def load_weights(net: torch.nn.Module, path: str | Path, prefix: str | None = None) -> torch.nn.Module:
+    """``net`` loaded strictly from the checkpoint file ``path`` (checked by :func:`checked_state_dict`)."""
+    net.load_state_dict(checked_state_dict(net, path, prefix), strict=True)
     return net
 
 

@@ -31,10 +31,11 @@ from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
 from mvsself.models.checkpoint import weights_path
 from mvsself.tasks.building import build_system, build_trainer
+from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import prepare_data, save_weights
 from mvsself.tasks.pipeline import evaluate_stages
 from mvsself.tasks.self_train import self_train_from
-from mvsself.tasks.train import train_unsup
+from mvsself.tasks.train import train_unsup_from
 
 log = logging.getLogger(__name__)
 
@@ -46,15 +47,14 @@ GAP_METRICS = ("depth/abs_err", "test/depth/abs_err", "pcd/overall", "pcd/acc", 
 def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     checkpoints = run_dir / "checkpoints"
     steps = int(cfg.control.steps)
+    init = Path(cfg.ckpt) if cfg.ckpt else weights_path(checkpoints / "unsup_final.pt")
+    trained_here = not cfg.ckpt and not init.is_file()
+    check_inputs(cfg, [] if trained_here else [init], pseudo_labels=True, evaluation=True)
     start = time.perf_counter()
-    if cfg.ckpt:
-        init = Path(cfg.ckpt)
-    else:
-        init = weights_path(checkpoints / "unsup_final.pt")
-        if init.is_file():
-            log.info("control: found the initialisation %s", init)
-        else:
-            train_unsup(cfg, run_dir, {}, evaluate=False)
+    if trained_here:
+        train_unsup_from(cfg, run_dir, {}, None, evaluate=False)
+    elif not cfg.ckpt:
+        log.info("control: found the initialisation %s", init)
     metrics["time/init_s"] = time.perf_counter() - start
 
     models = {"init": init} if cfg.control.evaluate_init else {}

@@ -38,6 +38,7 @@ from mvsself.pseudo import inference_levels
 from mvsself.recon.filter import FusedView
 from mvsself.tasks.building import build_net
 from mvsself.tasks.held_out import evaluate_held_out
+from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import join_launch, prepare_data
 from mvsself.types import EvalGroundTruth, Scene
 
@@ -269,6 +270,7 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     """task=eval: the checkpoint ``ckpt`` over the held-out and test splits; ``report.md`` and pictures."""
     if not cfg.ckpt:
         raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
+    check_inputs(cfg, [cfg.ckpt], evaluation=True)
     datamodule = prepare_data(cfg, metrics)
     join_launch(cfg)  # under torchrun: each process its share of the views and scans
     net = build_net(cfg, ckpt=cfg.ckpt)

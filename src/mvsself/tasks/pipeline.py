@@ -27,9 +27,10 @@ from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
+from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import prepare_data
 from mvsself.tasks.self_train import self_train_from
-from mvsself.tasks.train import train_unsup
+from mvsself.tasks.train import train_unsup_from
 
 log = logging.getLogger(__name__)
 
@@ -37,12 +38,14 @@ log = logging.getLogger(__name__)
 def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     checkpoints = run_dir / "checkpoints"
     init_ckpt = weights_path(checkpoints / "unsup_final.pt")
+    kept = init_ckpt.is_file()  # a rerun: the initialisation is kept, and ckpt not read
+    check_inputs(cfg, [init_ckpt if kept else cfg.ckpt], pseudo_labels=True, evaluation=True)
     start = time.perf_counter()
-    if init_ckpt.is_file():
+    if kept:
         log.info("unsupervised initialisation: found %s, not retraining", init_ckpt)
     else:
         init: dict = {}
-        train_unsup(cfg, run_dir, init, evaluate=False)  # the evaluation below scores it
+        train_unsup_from(cfg, run_dir, init, cfg.ckpt or None, evaluate=False)  # the evaluation below scores it
         metrics.update({k if k.startswith(("data/", "time/")) else f"init/{k}": v for k, v in init.items()})
     metrics["time/init_s"] = time.perf_counter() - start
 

@@ -11,8 +11,9 @@ import hydra
 from omegaconf import DictConfig
 
 from mvsself.callbacks import PseudoLabelCallback
-from mvsself.tasks.building import build_net, build_system, build_trainer
+from mvsself.tasks.building import build_datamodule, build_net, build_system, build_trainer
 from mvsself.tasks.held_out import evaluate_held_out
+from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import join_launch, prepare_data, save_weights
 
 log = logging.getLogger(__name__)
@@ -22,6 +23,7 @@ def self_train(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     """task=self_train: from the weights in ``cfg.ckpt``; the held-out error after training."""
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
+    check_inputs(cfg, [cfg.ckpt], pseudo_labels=True)
     self_train_from(cfg, run_dir, metrics, cfg.ckpt or None)
 
 
@@ -56,9 +58,11 @@ def self_train_from(
 
 
 def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
-    datamodule = prepare_data(cfg, metrics)
+    datamodule = build_datamodule(cfg)
     if datamodule.depth_source["train"] != "gt":
         raise ValueError("task=train_sup trains on ground truth: set data.depth_source.train=gt")
+    check_inputs(cfg, [cfg.ckpt])
+    prepare_data(cfg, metrics, datamodule)
     module = build_system(cfg, "pseudo_supervised", ckpt=cfg.ckpt)
     net = module.net
     trainer = build_trainer(cfg, stage="sup")
@@ -70,6 +74,7 @@ def train_sup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
 def pseudo(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.ckpt:
         raise ValueError("task=pseudo makes labels with a trained network: give ckpt=PATH")
+    check_inputs(cfg, [cfg.ckpt], pseudo_labels=True)
     datamodule = prepare_data(cfg, metrics)
     net = build_net(cfg, ckpt=cfg.ckpt).to(join_launch(cfg))  # under torchrun: each process its share of the round
     callback: PseudoLabelCallback = hydra.utils.instantiate(cfg.pseudo.callback)

@@ -15,7 +15,7 @@ log = logging.getLogger(__name__)
 def summary(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     if not cfg.summary.dir:
         raise ValueError("task=summary reads a multirun folder: give summary.dir=outputs/multirun/<task>/<time>")
+    jobs = read_jobs(cfg.summary.dir)  # the folder and its jobs checked before anything is written
     written = write_summary(cfg.summary.dir, list(cfg.summary.metrics), cfg.summary.heatmap)
-    jobs = read_jobs(cfg.summary.dir)
     metrics.update({"summary/jobs": len(jobs), "summary/failed": sum(j.status != "ok" for j in jobs)})
     log.info("summary of %d jobs: %s\n%s", len(jobs), written["md"], written["md"].read_text())

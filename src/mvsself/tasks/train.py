@@ -8,15 +8,24 @@ from omegaconf import DictConfig
 
 from mvsself.tasks.building import build_system, build_trainer
 from mvsself.tasks.held_out import evaluate_held_out
+from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import prepare_data, save_weights
 
 
-def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
-    """From the weights in ``cfg.ckpt`` if given. ``evaluate``: the held-out error before and after training.
-    The pipeline turns it off: it scores every stage's model after training, and no report shows an untrained
-    network's error."""
+def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
+    """task=train_unsup: from the weights in ``cfg.ckpt`` if given; the held-out error before and after."""
+    check_inputs(cfg, [cfg.ckpt])
+    train_unsup_from(cfg, run_dir, metrics, cfg.ckpt or None)
+
+
+def train_unsup_from(
+    cfg: DictConfig, run_dir: Path, metrics: dict, init: str | Path | None, evaluate: bool = True
+) -> None:
+    """Unsupervised training from the weights in the file ``init`` (``None``: a random initialisation).
+    ``evaluate``: the held-out error before and after training. The pipeline turns it off: it scores every
+    stage's model after training, and no report shows an untrained network's error."""
     datamodule = prepare_data(cfg, metrics)
-    module = build_system(cfg, "unsupervised", ckpt=cfg.ckpt)
+    module = build_system(cfg, "unsupervised", ckpt=init)
     net = module.net
     if evaluate:
         before = evaluate_held_out(cfg, net, datamodule, "held-out views, untrained")

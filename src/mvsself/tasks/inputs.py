@@ -1,0 +1,60 @@
+"""What a task names, checked before it generates data, trains or writes anything: the checkpoints it starts
+from or scores (loadable, and weights of the configured network), its data (root, layout, scans) and the config
+values it reads late. Each check raises the error the work would raise later, naming the file, key or value
+(a missing or malformed file: ``FileNotFoundError`` or :class:`~mvsself.io.MVSFormatError`, which the command
+line reports without a traceback, exit code 2)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+from mvsself.data import SyntheticDataModule
+from mvsself.data.datamodules import SPLITS
+from mvsself.data.synthetic import SyntheticWriter
+from mvsself.models.checkpoint import checked_state_dict
+from mvsself.tasks.building import build_datamodule
+
+
+def check_inputs(
+    cfg: DictConfig,
+    checkpoints: Iterable[str | Path | None] = (),
+    pseudo_labels: bool = False,
+    evaluation: bool = False,
+) -> None:
+    """The checks a task asks, cheapest first: the config values of the pseudo-label round (``pseudo_labels``)
+    and of the evaluation (``evaluation``), every given checkpoint, the data."""
+    if pseudo_labels:
+        hydra.utils.instantiate(cfg.pseudo.callback)  # the filter's, fusion's and surface's values
+    if evaluation:
+        hydra.utils.instantiate(cfg.eval.fusion)
+    for path in checkpoints:
+        if path:
+            check_checkpoint(cfg, path)
+    check_data(cfg)
+
+
+def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:
+    """The file ``path`` holds weights that load into the configured network ``cfg.model``
+    (:func:`~mvsself.models.checkpoint.checked_state_dict`). The network is built on the meta device, without
+    memory or initialisation, and with the random generators left as they were (a run draws the same numbers
+    with or without this check)."""
+    with torch.random.fork_rng(devices=[]), torch.device("meta"):
+        net = hydra.utils.instantiate(cfg.model)
+    checked_state_dict(net, path)
+
+
+def check_data(cfg: DictConfig) -> None:
+    """The configured data: its module's arguments, and every split's scenes parsed (root, layout, scan names,
+    each view's files). The built-in synthetic data is parsed only when it is already generated; else the task
+    generates it, in a layout that needs no check."""
+    datamodule = build_datamodule(cfg)
+    if isinstance(datamodule, SyntheticDataModule):
+        if not SyntheticWriter(datamodule.root, datamodule.generator, progress=False).is_complete():
+            return
+    for split in SPLITS:
+        datamodule.scenes(split)
