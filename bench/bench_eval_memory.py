@@ -128,7 +128,7 @@ def main() -> None:
     fusion.ViewPrediction, fusion.predict_views = Counted, oracle_views
     steps: dict[str, tuple[float, float]] = {}
     if args.maps_only:  # what stays is the maps: the peak is the interpreter, data and the maps held at once
-        evaluate._evaluate_scan = lambda cfg, scene, *rest: {"scene": scene.name, "gt_free": {}, "scores": None}
+        evaluate._evaluate_scan = lambda cfg, scene, *rest: evaluate.ScanResult(scene.name, {})
     else:
         for name in STEPS:
             setattr(evaluate, name, metered(getattr(evaluate, name), name, steps))
@@ -148,9 +148,9 @@ def main() -> None:
     for name, (high, added) in steps.items():
         print(f"| {name} | {high:.0f} | {added:.0f} |")
     for r in results:
-        scores = r["scores"] or {}
+        scores = r.scores or {}
         overall = scores.get("pcd/overall", float("nan"))
-        print(f"{r['scene']}: pcd/overall {overall:.3f}, fused points {scores.get('pcd/n_input')}")
+        print(f"{r.scene}: pcd/overall {overall:.3f}, fused points {scores.get('pcd/n_input')}")
     print(f"load average {os.getloadavg()[0]:.2f}")
 
 

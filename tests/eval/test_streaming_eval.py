@@ -74,7 +74,7 @@ def test_evaluating_more_scans_holds_no_more_views_at_once(three_test_scans, tmp
     n_views, every = three_test_scans[1].n_views, datamodule.scenes("test")
     one, results_one, _ = _peak_views_held(cfg, datamodule, every, 1, tmp_path / "one", monkeypatch)
     three, results_three, sums = _peak_views_held(cfg, datamodule, every, 3, tmp_path / "three", monkeypatch)
-    assert [r["scene"] for r in results_three] == ["scan2", "scan5", "scan6"]
+    assert [r.scene for r in results_three] == ["scan2", "scan5", "scan6"]
     assert int(sums["count"]) > 0  # every view's depth errors were added before its scan was freed
     assert one == three == n_views  # one scan's views at a time (the old code held 3 x 8 = 24)
     assert results_one[0] == results_three[0]  # scan2 scores the same alone
@@ -111,7 +111,7 @@ def test_fusion_and_the_gt_free_measures_run_on_the_models_device(three_test_sca
     net = MidPlane(device="meta")
     results, _ = evaluate._score_my_scans(cfg, net, datamodule, tmp_path, "eval", {})
     assert devices == {name: [torch.device("meta")] for name in ("fuse", "photo", "masks")}
-    assert 0 <= results[0]["gt_free"]["mask_inside"] <= 1
+    assert 0 <= results[0].gt_free["mask_inside"] <= 1
 
 
 def test_the_ground_truth_cache_keeps_what_fits_its_budget(monkeypatch):

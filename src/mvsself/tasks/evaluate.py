@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
@@ -137,7 +139,7 @@ def _score_my_scans(
     out_dir: Path,
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
-) -> tuple[list[dict], dict]:
+) -> tuple[list[ScanResult], dict]:
     """This rank's share of the test scans, one scan at a time: each scan's result (see
     :func:`_evaluate_scan`) and the sums of the test views' depth errors."""
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
@@ -160,7 +162,7 @@ def _predict_and_evaluate_scan(
     out_dir: Path,
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
-) -> dict:
+) -> ScanResult:
     """One test scan's views predicted, their depth errors added to ``depth_metric``, the scan evaluated
     (:func:`_evaluate_scan`, on the network's device); its maps are freed on return."""
     mine = [i for i, key in enumerate(dataset.keys) if dataset.scenes[key.scene].name == scene.name]
@@ -177,22 +179,38 @@ def _predict_and_evaluate_scan(
     return _evaluate_scan(cfg, scene, views, out_dir, name, gt_cache, device)
 
 
-def aggregate_scans(results: list[dict], depth_sums: list[dict], thresholds) -> dict[str, float]:
+@dataclass(frozen=True)
+class ScanResult:
+    """One test scan's evaluation: its measures without ground truth (``eval/gt_free.py``) and its fused cloud's
+    scores against the scan's ground truth, of the kind ``ground_truth`` (``None``, without scores: the scan has
+    none that a :data:`CLOUD_SCORERS` entry scores)."""
+
+    scene: str
+    gt_free: dict[str, float]
+    scores: dict[str, float] | None = None
+    ground_truth: str | None = None
+
+    def metrics(self) -> dict[str, float]:
+        """The scan's own entries of a model's metrics: ``test/<scan>/gt_free/...`` and ``test/<scan>/<score>``
+        (``test/<scan>/pcd/...``, ``test/<scan>/tnt/...``)."""
+        out = {f"test/{self.scene}/gt_free/{k}": v for k, v in self.gt_free.items()}
+        return out | {f"test/{self.scene}/{k}": v for k, v in (self.scores or {}).items()}
+
+
+def aggregate_scans(results: list[ScanResult], depth_sums: list[dict], thresholds) -> dict[str, float]:
     """The metrics of a model over all test scans from each scan's result and each rank's depth-error sums:
-    ``test/depth/...`` (pooled over views), ``test/<scan>/gt_free/...`` and ``test/<scan>/pcd/...`` (per scan),
-    and the scores and
+    ``test/depth/...`` (pooled over views), each scan's own (:meth:`ScanResult.metrics`), and the scores and
     ``gt_free/...`` measures as means over the scans that have them (counts ``*/n_*`` are not averaged)."""
     metrics: dict[str, float] = {}
     if any(sums["count"] > 0 for sums in depth_sums):
         metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, thresholds).items()})
     for result in results:
-        metrics |= {f"test/{result['scene']}/gt_free/{k}": v for k, v in result["gt_free"].items()}
-        metrics |= {f"test/{result['scene']}/{k}": v for k, v in (result["scores"] or {}).items()}
-    scores = [result["scores"] for result in results if result["scores"] is not None]
+        metrics |= result.metrics()
+    scores = [result.scores for result in results if result.scores is not None]
     for key in sorted({k for s in scores for k in s}):
         if not key.startswith(("pcd/n_", "tnt/n_")):
             metrics[key] = float(np.nanmean([s.get(key, np.nan) for s in scores]))
-    gt_free = [result["gt_free"] for result in results]
+    gt_free = [result.gt_free for result in results]
     for key in sorted({k for m in gt_free for k in m}):
         metrics[f"gt_free/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in gt_free]))
     return metrics
@@ -206,42 +224,70 @@ def _evaluate_scan(
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
     device: torch.device | str = "cpu",
-) -> dict:
-    """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores
-    against ground truth (DTU's or Tanks and Temples', ``None`` without). Fusion and the GT-free measures
-    run on ``device``."""
+) -> ScanResult:
+    """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores against
+    the ground truth it has (:func:`cloud_scorer`). Fusion and the GT-free measures run on ``device``."""
     write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
     cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.fusion), device)
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
     masks = scene_masks(scene, views)
     measures = gt_free_measures(cloud, fused, views, scene.pairs, masks, cfg.eval.photo_sources, device)
-    result = {"scene": scene.name, "gt_free": measures, "scores": None}
+    scorer = cloud_scorer(scene.eval_gt)
+    if scorer is None:
+        return ScanResult(scene.name, measures)
+    scores = scorer.score(cloud.points, scene, cfg.eval, gt_cache, name)
+    return ScanResult(scene.name, measures, scores, scorer.kind)
+
+
+@dataclass(frozen=True)
+class CloudScorer:
+    """Scores a scan's fused cloud against one kind of ground truth: ``applies`` says whether a scan's
+    ground truth is of that kind, ``score(points, scene, cfg.eval, gt_cache, model name)`` gives the scores."""
+
+    kind: str
+    applies: Callable[[EvalGroundTruth], bool]
+    score: Callable[[np.ndarray, Scene, DictConfig, dict, str], dict[str, float]]
+
+
+def _score_tanks(points: np.ndarray, scene: Scene, cfg: DictConfig, gt_cache: dict, name: str) -> dict[str, float]:
     gt = scene.eval_gt
-    if gt.tanks is not None:
-        tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
-        world_T_cam = read_log_trajectory(gt.trajectory) if gt.trajectory is not None else None
-        if world_T_cam is not None:
-            log.info("%s %s: aligning by the trajectory %s", name, scene.name, gt.trajectory)
-        result["scores"] = evaluate_tanks_cloud(
-            cloud.points, tanks_gt, threshold=cfg.eval.tanks_threshold, world_T_cam=world_T_cam
-        )
-        log.info("%s %s: T&T f-score %.4f", name, scene.name, result["scores"]["tnt/fscore"])
-    elif gt.points is not None and gt.obs_mask is not None and gt.plane is not None:
-        result["scores"] = scores = evaluate_dtu_cloud(
-            cloud.points,
-            cached_dtu_ground_truth(gt, gt_cache, cfg.eval.get("gt_cache_gib")),
-            thresholds=cfg.eval.pcd_thresholds,
-            reduce_spacing=cfg.eval.reduce_spacing,
-            max_dist=cfg.eval.max_dist,
-        )
-        log.info(
-            "%s %s: acc %.3f comp %.3f overall %.3f",
-            name,
-            scene.name,
-            *(scores[k] for k in ("pcd/acc", "pcd/comp", "pcd/overall")),
-        )
-    return result
+    tanks_gt = load_tanks_ground_truth(gt.tanks, scene.name)
+    world_T_cam = read_log_trajectory(gt.trajectory) if gt.trajectory is not None else None
+    if world_T_cam is not None:
+        log.info("%s %s: aligning by the trajectory %s", name, scene.name, gt.trajectory)
+    scores = evaluate_tanks_cloud(points, tanks_gt, threshold=cfg.tanks_threshold, world_T_cam=world_T_cam)
+    log.info("%s %s: T&T f-score %.4f", name, scene.name, scores["tnt/fscore"])
+    return scores
+
+
+def _score_dtu(points: np.ndarray, scene: Scene, cfg: DictConfig, gt_cache: dict, name: str) -> dict[str, float]:
+    scores = evaluate_dtu_cloud(
+        points,
+        cached_dtu_ground_truth(scene.eval_gt, gt_cache, cfg.get("gt_cache_gib")),
+        thresholds=cfg.pcd_thresholds,
+        reduce_spacing=cfg.reduce_spacing,
+        max_dist=cfg.max_dist,
+    )
+    log.info(
+        "%s %s: acc %.3f comp %.3f overall %.3f",
+        name,
+        scene.name,
+        *(scores[k] for k in ("pcd/acc", "pcd/comp", "pcd/overall")),
+    )
+    return scores
+
+
+# in order of preference: the first whose ground truth a scan has scores it
+CLOUD_SCORERS = (
+    CloudScorer("tanks", lambda gt: gt.tanks is not None, _score_tanks),
+    CloudScorer("dtu", lambda gt: all(p is not None for p in (gt.points, gt.obs_mask, gt.plane)), _score_dtu),
+)
+
+
+def cloud_scorer(gt: EvalGroundTruth) -> CloudScorer | None:
+    """The :data:`CLOUD_SCORERS` entry for the ground truth ``gt``, ``None`` where it has none they score."""
+    return next((scorer for scorer in CLOUD_SCORERS if scorer.applies(gt)), None)
 
 
 def ground_truth_bytes(gt: DTUGroundTruth) -> int:
