@@ -19,12 +19,12 @@ from mvsself.tasks.launching import join_launch, prepare_data, save_weights
 log = logging.getLogger(__name__)
 
 
-def self_train(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
-    """task=self_train: from the weights in ``cfg.ckpt``; the held-out error after training."""
+def self_train(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
+    """task=self_train: from the weights in ``cfg.ckpt``, its inputs checked first (:func:`self_train_from`)."""
     if not cfg.ckpt:
         log.warning("task=self_train without ckpt: the first pseudo labels come from an untrained network")
     check_inputs(cfg, [cfg.ckpt], pseudo_labels=True)
-    self_train_from(cfg, run_dir, metrics, cfg.ckpt or None)
+    self_train_from(cfg, run_dir, metrics, cfg.ckpt or None, evaluate)
 
 
 def self_train_from(

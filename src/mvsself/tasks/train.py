@@ -12,10 +12,11 @@ from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import prepare_data, save_weights
 
 
-def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
-    """task=train_unsup: from the weights in ``cfg.ckpt`` if given; the held-out error before and after."""
+def train_unsup(cfg: DictConfig, run_dir: Path, metrics: dict, evaluate: bool = True) -> None:
+    """task=train_unsup: from the weights in ``cfg.ckpt`` if given, its inputs checked first
+    (:func:`train_unsup_from`)."""
     check_inputs(cfg, [cfg.ckpt])
-    train_unsup_from(cfg, run_dir, metrics, cfg.ckpt or None)
+    train_unsup_from(cfg, run_dir, metrics, cfg.ckpt or None, evaluate)
 
 
 def train_unsup_from(
