@@ -416,7 +416,7 @@ def _eval(job: dict) -> dict:
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=job["overrides"])
     shares: dict = {}
-    predict, held_out = evaluate.predict_depths, held_out.evaluate_depth
+    predict, evaluate_depth = evaluate.predict_depths, held_out.evaluate_depth
 
     def predicting(*args, **kwargs):
         shares.setdefault("test_views", []).extend(kwargs["indices"])  # one call per test scan
@@ -424,7 +424,7 @@ def _eval(job: dict) -> dict:
 
     def on_held_out(net, loader, *args, **kwargs):
         shares["held_out_views"] = len(loader.dataset)
-        return held_out(net, loader, *args, **kwargs)
+        return evaluate_depth(net, loader, *args, **kwargs)
 
     evaluate.predict_depths, held_out.evaluate_depth = predicting, on_held_out
     metrics = run_task(cfg, Path(job["run_dir"]))
