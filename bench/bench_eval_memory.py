@@ -41,7 +41,7 @@ import mvsself.conf  # the package, and the config schemas registered for compos
 from mvsself.eval import fusion
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
 from mvsself.tasks import evaluate
-from mvsself.tasks.stages import build_datamodule
+from mvsself.tasks.building import build_datamodule
 
 CONF = Path(mvsself.__file__).resolve().parent / "conf"
 MiB = 2**20
@@ -128,7 +128,7 @@ def main() -> None:
     fusion.ViewPrediction, fusion.predict_views = Counted, oracle_views
     steps: dict[str, tuple[float, float]] = {}
     if args.maps_only:  # what stays is the maps: the peak is the interpreter, data and the maps held at once
-        evaluate._evaluate_scan = lambda cfg, scene, *rest: {"scene": scene.name, "gt_free": {}, "scores": None}
+        evaluate._evaluate_scan = lambda cfg, scene, *rest: evaluate.ScanResult(scene.name, {})
     else:
         for name in STEPS:
             setattr(evaluate, name, metered(getattr(evaluate, name), name, steps))
@@ -148,9 +148,9 @@ def main() -> None:
     for name, (high, added) in steps.items():
         print(f"| {name} | {high:.0f} | {added:.0f} |")
     for r in results:
-        scores = r["scores"] or {}
+        scores = r.scores or {}
         overall = scores.get("pcd/overall", float("nan"))
-        print(f"{r['scene']}: pcd/overall {overall:.3f}, fused points {scores.get('pcd/n_input')}")
+        print(f"{r.scene}: pcd/overall {overall:.3f}, fused points {scores.get('pcd/n_input')}")
     print(f"load average {os.getloadavg()[0]:.2f}")
 
 

@@ -30,10 +30,12 @@ from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
 from mvsself.models.checkpoint import weights_path
+from mvsself.tasks.building import build_system, build_trainer
+from mvsself.tasks.inputs import check_inputs
+from mvsself.tasks.launching import prepare_data, save_weights
 from mvsself.tasks.pipeline import evaluate_stages
-from mvsself.tasks.self_train import self_train
-from mvsself.tasks.stages import build_trainer, prepare_data, save_weights
-from mvsself.tasks.train import build_system, train_unsup
+from mvsself.tasks.self_train import self_train_from
+from mvsself.tasks.train import train_unsup_from
 
 log = logging.getLogger(__name__)
 
@@ -45,24 +47,20 @@ GAP_METRICS = ("depth/abs_err", "test/depth/abs_err", "pcd/overall", "pcd/acc", 
 def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     checkpoints = run_dir / "checkpoints"
     steps = int(cfg.control.steps)
+    init = Path(cfg.ckpt) if cfg.ckpt else weights_path(checkpoints / "unsup_final.pt")
+    trained_here = not cfg.ckpt and not init.is_file()
+    check_inputs(cfg, [] if trained_here else [init], pseudo_labels=True, evaluation=True)
     start = time.perf_counter()
-    if cfg.ckpt:
-        init = Path(cfg.ckpt)
-    else:
-        init = weights_path(checkpoints / "unsup_final.pt")
-        if init.is_file():
-            log.info("control: found the initialisation %s", init)
-        else:
-            train_unsup(cfg, run_dir, {}, evaluate=False)
+    if trained_here:
+        train_unsup_from(cfg, run_dir, {}, None, evaluate=False)
+    elif not cfg.ckpt:
+        log.info("control: found the initialisation %s", init)
     metrics["time/init_s"] = time.perf_counter() - start
 
-    arm_cfg = cfg.copy()
-    with open_dict(arm_cfg):
-        arm_cfg.ckpt = str(init)
     models = {"init": init} if cfg.control.evaluate_init else {}
     for arm in ARMS:
         start = time.perf_counter()
-        models[arm] = _train_arm(arm_cfg, run_dir, arm, steps, metrics)
+        models[arm] = _train_arm(cfg, run_dir, arm, init, steps, metrics)
         metrics[f"time/{arm}_s"] = time.perf_counter() - start
 
     evaluate_stages(cfg, models, run_dir, metrics)
@@ -87,8 +85,8 @@ def gap_closed(metrics: dict) -> dict[str, float]:
     return out
 
 
-def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: dict) -> Path:
-    """The arm's weights, trained for ``steps`` from ``cfg.ckpt`` unless a finished file is there."""
+def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int, metrics: dict) -> Path:
+    """The arm's weights, trained for ``steps`` from the weights in ``init`` unless a finished file is there."""
     path = weights_path(run_dir / "checkpoints" / ("iter1.pt" if arm == "labels" else f"control_{arm}.pt"))
     round_metrics = run_dir / "pseudo" / "control_labels.json"  # the round's measures, kept for a rerun
     if path.is_file():
@@ -104,7 +102,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
             arm_cfg.pseudo.rounds = 1
             arm_cfg.pseudo.batches_per_epoch = steps
         trained: dict = {}
-        self_train(arm_cfg, run_dir, trained, evaluate=False)
+        self_train_from(arm_cfg, run_dir, trained, init, evaluate=False)
         measured = {k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k}
         metrics.update(measured)
         dist.on_rank_zero(lambda: _write_json(round_metrics, measured))
@@ -115,7 +113,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, steps: int, metrics: di
             arm_cfg.data.depth_source.train = "gt"
     datamodule = prepare_data(arm_cfg, {})
     system = "unsupervised" if arm == "unsup" else "pseudo_supervised"
-    module = build_system(arm_cfg, system, **({"optimizer": {"lr": lr}} if lr is not None else {}))
+    module = build_system(arm_cfg, system, ckpt=init, **({"optimizer": {"lr": lr}} if lr is not None else {}))
     trainer = build_trainer(
         arm_cfg, stage=f"control_{arm}", max_steps=steps, max_epochs=-1, limit_val_batches=0, num_sanity_val_steps=0
     )

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from mvsself import dist
 from mvsself.data.datamodules import MVSDataModule
@@ -27,9 +27,10 @@ from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
 from mvsself.pseudo.labeler import weights_fingerprint
 from mvsself.tasks.evaluate import evaluate_model
-from mvsself.tasks.self_train import self_train
-from mvsself.tasks.stages import prepare_data
-from mvsself.tasks.train import train_unsup
+from mvsself.tasks.inputs import check_inputs
+from mvsself.tasks.launching import prepare_data
+from mvsself.tasks.self_train import self_train_from
+from mvsself.tasks.train import train_unsup_from
 
 log = logging.getLogger(__name__)
 
@@ -37,21 +38,20 @@ log = logging.getLogger(__name__)
 def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     checkpoints = run_dir / "checkpoints"
     init_ckpt = weights_path(checkpoints / "unsup_final.pt")
+    kept = init_ckpt.is_file()  # a rerun: the initialisation is kept, and ckpt not read
+    check_inputs(cfg, [init_ckpt if kept else cfg.ckpt], pseudo_labels=True, evaluation=True)
     start = time.perf_counter()
-    if init_ckpt.is_file():
+    if kept:
         log.info("unsupervised initialisation: found %s, not retraining", init_ckpt)
     else:
         init: dict = {}
-        train_unsup(cfg, run_dir, init, evaluate=False)  # the evaluation below scores it
+        train_unsup_from(cfg, run_dir, init, cfg.ckpt or None, evaluate=False)  # the evaluation below scores it
         metrics.update({k if k.startswith(("data/", "time/")) else f"init/{k}": v for k, v in init.items()})
     metrics["time/init_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    self_cfg = cfg.copy()
-    with open_dict(self_cfg):
-        self_cfg.ckpt = str(init_ckpt)
     trained: dict = {}
-    self_train(self_cfg, run_dir, trained, evaluate=False)
+    self_train_from(cfg, run_dir, trained, init_ckpt, evaluate=False)
     metrics.update({k: v for k, v in trained.items() if k.startswith(("pseudo/", "time/"))})
     metrics["time/self_train_s"] = time.perf_counter() - start
 
