@@ -12,7 +12,7 @@ from hydra import initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import ConfigCompositionException
 
-from mvsself import cli
+from mvsself import cli, cli_help
 
 from support import ROOT
 
@@ -24,9 +24,9 @@ def _is_hydra_group(group: str) -> bool:
 def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
     with initialize_config_module(config_module="mvsself.conf", version_base="1.3"):
         hydra = GlobalHydra.instance().hydra
-        groups = cli.list_group_options(hydra.config_loader.get_sources())
+        groups = cli_help.list_group_options(hydra.config_loader.get_sources())
         for keep in (_is_hydra_group, lambda g: not _is_hydra_group(g)):  # Hydra's: seconds each
-            assert cli.format_group_options(groups, keep) == hydra.format_config_groups(keep)
+            assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
     assert groups["schema"] == ["consistency", "fusion", "generator", "inference", "pseudo", "surface"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
@@ -35,8 +35,8 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
 def test_format_group_options_writes_hydras_layout():
     groups = {"b": ["y", "x"], "a/c": ["z"], "hydra/launcher": ["basic"]}
     app = lambda g: not _is_hydra_group(g)  # noqa: E731
-    assert cli.format_group_options(groups, app) == "a/c: z\nb: y, x\n"
-    assert cli.format_group_options(groups, app, compact=False) == "a/c:\n  z\nb:\n  y\n  x\n"
+    assert cli_help.format_group_options(groups, app) == "a/c: z\nb: y, x\n"
+    assert cli_help.format_group_options(groups, app, compact=False) == "a/c:\n  z\nb:\n  y\n  x\n"
 
 
 def test_help_lists_user_groups_and_prints_the_overridden_config(tmp_path):
@@ -87,8 +87,8 @@ def test_hydras_listing_is_back_after_the_help(monkeypatch):
     from hydra._internal.hydra import Hydra
 
     before = Hydra.format_config_groups
-    monkeypatch.setattr(cli, "list_group_options", lambda sources: 1 / 0)  # the fast listing fails
-    with cli.fast_group_listing():
+    monkeypatch.setattr(cli_help, "list_group_options", lambda sources: 1 / 0)  # the fast listing fails
+    with cli_help.fast_group_listing():
         assert Hydra.format_config_groups is not before
         with initialize_config_module(config_module="mvsself.conf", version_base="1.3"):
             hydra = GlobalHydra.instance().hydra
