@@ -64,7 +64,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 
-from mvsself.conf.schema import register_schemas
+import mvsself.conf  # noqa: F401  (registers the config schemas conf/ names: composing it by its folder needs them)
 from mvsself.data.transforms import resize_depth
 from mvsself.io import ply_vertex_count, read_pfm
 from mvsself.models.cvp_mvsnet import CVPMVSNetOutput
@@ -210,7 +210,6 @@ def compose_config(args: argparse.Namespace):
         if getattr(args, option) is not None:
             overrides.append(f"{LABELER}.{key}={getattr(args, option)}")
     os.environ.setdefault("MVSSELF_ROOT", str(ROOT))  # paths.root_dir, as run.py sets it
-    register_schemas()  # the schemas conf/ names (composing it by its folder does not import mvsself.conf)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=overrides + list(args.overrides))
     with open_dict(cfg):

@@ -17,12 +17,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+import mvsself.conf  # noqa: F401  (importing it registers the config schemas, before @hydra.main composes)
 from mvsself.cli_help import HELP_FLAGS, fast_group_listing
-from mvsself.conf.schema import register_schemas
 from mvsself.tasks.devices import check_launch
 from mvsself.tasks.runner import objective, run_task
-
-register_schemas()  # the config schemas (conf/schema.py), before @hydra.main composes
 
 
 def main() -> None:
