@@ -395,3 +395,17 @@ def test_control_trains_three_arms_from_one_initialisation_and_resumes(tiny_synt
     again = run_task(cfg, run_dir=tmp_path)  # every arm and evaluation kept, the round's measures too
     assert again["time/unsup_s"] < 1 and again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
     assert again["labels/pseudo/coverage"] == metrics["labels/pseudo/coverage"]
+
+    # another label strategy's arm alone, against this run's unsupervised and ground-truth arms
+    init = tmp_path / "checkpoints" / "unsup_final.pt"
+    soft = [f"ckpt={init}", "pseudo/labels=soft", "control.arms=[labels]", f"control.compare_with={tmp_path}"]
+    soft_cfg_overrides = ["task=control", f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE, *soft]
+    soft_cfg = _compose(soft_cfg_overrides)
+    compared = run_task(soft_cfg, run_dir=tmp_path / "soft")
+    assert not (tmp_path / "soft" / "checkpoints" / "control_unsup.pt").exists()
+    assert compared["unsup/pcd/overall"] == metrics["unsup/pcd/overall"] and "labels/pseudo/spread_median" in compared
+    assert list((tmp_path / "soft" / "pseudo").rglob("labels/*/*_spread.pfm"))  # its own labels, with spreads
+    assert "gap_closed/pcd/overall" in compared and "| truth |" in (tmp_path / "soft" / "report.md").read_text()
+    other_seed = _compose([*soft_cfg_overrides, "seed=7"])
+    with pytest.raises(ValueError, match="seed=1"):
+        run_task(other_seed, run_dir=tmp_path / "other")

@@ -193,7 +193,8 @@ def check_key_is_used(cfg: DictConfig, base: DictConfig, key: str) -> str:
         _select(base, key)
     except KeyError:
         pytest.fail(f"{key} is not a setting of the composed config: a preset may only set existing keys")
-    interpolated = "${" + key + "}" in OmegaConf.to_yaml(base)
+    text = OmegaConf.to_yaml(base)
+    interpolated = "${" + key + "}" in text or "${oc.select:" + key + "," in text
     assert interpolated or _read_by_code(parts), f"{key}: no code reads it and no component interpolates it"
     return "code"
 

@@ -112,6 +112,30 @@ class Fusion:
     voxel_size: float | None = None
 
 
+@dataclass(frozen=True)
+class MeshLabelsParams:
+    """The paper's labels (MLF): the filtered depths fused, meshed by Screened Poisson and the mesh ray-cast
+    into every view. With ``spread`` each label carries a spread (scene units): the filtered depth's and the
+    mesh's distance from it where a filtered depth lies under the label, ``unchecked_spread`` elsewhere."""
+
+    spread: bool = False
+    unchecked_spread: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.spread and (self.unchecked_spread is None or not self.unchecked_spread > 0):
+            raise ValueError(
+                f"mesh labels with a spread need unchecked_spread > 0 (scene units), got {self.unchecked_spread}"
+            )
+
+
+@dataclass(frozen=True)
+class ConsistencyLabelsParams:
+    """Labels without a mesh: each view's cross-view-checked (filtered) depths at the training size, as
+    KD-MVS's; with ``spread``, each with the agreeing views' standard deviation (KD-MVS's soft labels)."""
+
+    spread: bool = False
+
+
 @dataclass
 class GeneratorConfig:
     """Every size and knob of the synthetic data (scene units are DTU-like millimetres)."""

@@ -17,6 +17,7 @@ key                sample shape        meaning
 ``depth_max``      ``()``
 ``depth``          ``(H, W)``          reference depth label, 0 = no label (if any)
 ``depth_mask``     ``(H, W)``          bool, where ``depth`` is a label
+``depth_spread``   ``(H, W)``          the label's spread, scene units (labels that have one)
 ``view_ids``       ``(V,)``            int64 view ids in the scene
 ``scene``          ``str``             scene name, e.g. ``scan24``
 ``light``          ``()``              int64 lighting index (-1 = single lighting)
@@ -105,6 +106,7 @@ class MVSSample(TypedDict, total=False):
     depth_max: Tensor
     depth: Tensor
     depth_mask: Tensor
+    depth_spread: Tensor
     view_ids: Tensor
     scene: str
     light: Tensor

@@ -67,6 +67,7 @@ class PseudoLabelCallback(Callback):
             raise ValueError(f"rounds and epochs_per_round must be >= 1, got {rounds} and {epochs_per_round}")
         if weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {weights!r}")
+        labeler.check_rounds(rounds)
         self.labeler, self.root = labeler, Path(root)
         self.rounds, self.epochs_per_round, self.weights = rounds, epochs_per_round, weights
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
@@ -145,7 +146,8 @@ class PseudoLabelCallback(Callback):
         if trainer.is_global_zero:
             log.info("pseudo labels: round %d of %d into %s", k, self.rounds, self.round_dir(k))
         with _stopped_by_sigterm(f"pseudo-label round {k}"):
-            result = self.labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
+            labeler = self.labeler.for_round(k)
+            result = labeler.run(pl_module.net, trainer.datamodule, self.round_dir(k), previous, self.progress)
         self.labels[k] = str(result.labels_dir)
         self.rounds_made = k
         self.metrics.update({f"pseudo/iter{k}/{name}": value for name, value in result.metrics.items()})

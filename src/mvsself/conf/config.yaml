@@ -34,6 +34,9 @@ depth_thresholds: [2.0, 4.0, 8.0]
 control:
   steps: ${pseudo.batches_per_epoch}
   evaluate_init: true
+  # some of unsup, labels, truth (null: all); the others' scores from the finished control run compare_with
+  arms: null
+  compare_with: null
 # task=summary: the multirun folder to summarise, which metrics (keys ending so), the heat map's.
 summary:
   dir: null

@@ -22,7 +22,15 @@ from typing import Any, Union
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from mvsself.params import ConsistencyParams, Fusion, GeneratorConfig, Inference, PoissonParams
+from mvsself.params import (
+    ConsistencyLabelsParams,
+    ConsistencyParams,
+    Fusion,
+    GeneratorConfig,
+    Inference,
+    MeshLabelsParams,
+    PoissonParams,
+)
 
 
 def _omegaconf_type(hint: Any) -> Any:
@@ -62,6 +70,10 @@ InferenceSchema = schema_of(Inference, "mvsself.pseudo.Inference", "InferenceSch
 FusionSchema = schema_of(Fusion, "mvsself.pseudo.Fusion", "FusionSchema")
 SurfaceSchema = schema_of(PoissonParams, "mvsself.recon.PoissonSurface", "SurfaceSchema")
 GeneratorSchema = schema_of(GeneratorConfig, "mvsself.data.synthetic.GeneratorConfig", "GeneratorSchema")
+MeshLabelsSchema = schema_of(MeshLabelsParams, "mvsself.pseudo.MeshLabels", "MeshLabelsSchema")
+ConsistencyLabelsSchema = schema_of(
+    ConsistencyLabelsParams, "mvsself.pseudo.ConsistencyLabels", "ConsistencyLabelsSchema"
+)
 
 
 @dataclass
@@ -74,6 +86,8 @@ class LabelerSchema:
     consistency: ConsistencySchema | None = MISSING
     fusion: FusionSchema = MISSING
     surface: SurfaceSchema | None = MISSING
+    labels: Any = MISSING  # a MeshLabelsSchema or ConsistencyLabelsSchema node (conf/pseudo/labels)
+    per_round: dict[str, Any] = MISSING
 
 
 @dataclass
@@ -100,8 +114,11 @@ class PseudoSchema:
     batches_per_epoch: int | None = MISSING
     weights: str = MISSING
     loss: str = MISSING
+    min_spread: float = MISSING
     lr: float | None = MISSING
     consistency: ConsistencySchema = MISSING
+    labels: Any = MISSING  # its schema comes with its file in conf/pseudo/labels
+    per_round: dict[str, Any] = MISSING
     callback: RoundsCallbackSchema = MISSING
 
 
@@ -111,6 +128,8 @@ SCHEMAS = {
     "fusion": FusionSchema,
     "surface": SurfaceSchema,
     "generator": GeneratorSchema,
+    "mesh_labels": MeshLabelsSchema,
+    "consistency_labels": ConsistencyLabelsSchema,
     "pseudo": PseudoSchema,
 }
 

@@ -7,7 +7,7 @@ from mvsself.data.datamodules import (
     SyntheticDataModule,
     TanksDataModule,
 )
-from mvsself.data.dataset import MVSDataset, pseudo_label_path
+from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path
 from mvsself.data.layouts import (
     DTUTrainingLayout,
     TestLayout,
@@ -28,5 +28,6 @@ __all__ = [
     "parse_dtu_training_scan",
     "parse_test_layout_scene",
     "pseudo_label_path",
+    "pseudo_spread_path",
     "read_scan_list",
 ]

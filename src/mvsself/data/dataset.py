@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsself.data.layouts import SINGLE_LIGHT
-from mvsself.data.transforms import resize_camera, resize_depth, resize_image
+from mvsself.data.transforms import resize_camera, resize_depth, resize_image, resize_spread
 from mvsself.io import MVSFormatError, read_image, read_pfm
 from mvsself.types import MVSSample, Scene
 
@@ -29,6 +29,12 @@ class SampleKey:
 def pseudo_label_path(folder: str | Path, scene: str, view: int) -> Path:
     """Where pseudo labels live: ``{folder}/{scene}/{view:08d}.pfm`` (0 = no label)."""
     return Path(folder) / scene / f"{view:08d}.pfm"
+
+
+def pseudo_spread_path(folder: str | Path, scene: str, view: int) -> Path:
+    """Where the spread of a pseudo label lives, when its labels have one: ``{folder}/{scene}/{view:08d}_spread.pfm``
+    (scene units; the data serves it as ``depth_spread``)."""
+    return Path(folder) / scene / f"{view:08d}_spread.pfm"
 
 
 class MVSDataset(Dataset):
@@ -121,13 +127,17 @@ class MVSDataset(Dataset):
             "scene": scene.name,
             "light": torch.tensor(key.light),
         }
-        depth = self._depth(scene, key.ref_view, images[0].shape[-2:])
+        size = (images[0].shape[-1], images[0].shape[-2])
+        depth = self._depth(scene, key.ref_view)
         if depth is not None:
-            sample["depth"] = torch.from_numpy(depth)
+            sample["depth"] = torch.from_numpy(resize_depth(depth, size).astype(np.float32))
             sample["depth_mask"] = sample["depth"] > 0
+            spread = self._spread(scene, key.ref_view, depth)
+            if spread is not None:
+                sample["depth_spread"] = torch.from_numpy(resize_spread(spread, depth, size))
         return sample
 
-    def _depth(self, scene: Scene, view: int, size_hw: torch.Size) -> np.ndarray | None:
+    def _depth(self, scene: Scene, view: int) -> np.ndarray | None:
         if self.depth_source == "none":
             return None
         path = (
@@ -142,4 +152,18 @@ class MVSDataset(Dataset):
             raise MVSFormatError(path, f"depth maps have one channel, got shape {depth.shape}")
         if (depth < 0).any():
             raise MVSFormatError(path, f"negative depth values (min {depth.min()})")
-        return resize_depth(depth, (size_hw[1], size_hw[0])).astype(np.float32)
+        return depth
+
+    def _spread(self, scene: Scene, view: int, label: np.ndarray) -> np.ndarray | None:
+        """The spread of the pseudo label ``label``, where the round wrote spreads (for every view, or none)."""
+        if self.depth_source != "pseudo":
+            return None
+        path = pseudo_spread_path(self.pseudo_dir, scene.name, view)
+        if not path.is_file():
+            return None
+        spread = read_pfm(path)
+        if spread.shape != label.shape or not (spread >= 0).all():
+            raise MVSFormatError(
+                path, f"expected one finite spread >= 0 per label pixel, shape {label.shape}; got shape {spread.shape}"
+            )
+        return spread

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from mvsself.geometry.cameras import scale_intrinsics
-from mvsself.geometry.resample import downsample_depth
+from mvsself.geometry.resample import downsample_depth, downsample_mean
 from mvsself.io import MVSFormatError
 from mvsself.types import Camera
 
@@ -60,3 +60,14 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         block_mean = downsample_depth(torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None], (height, width))
         return block_mean[0].numpy().astype(depth.dtype, copy=False)
     return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST_EXACT)
+
+
+def resize_spread(spread: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The spread ``(H, W)`` of the depths ``depth`` at ``size`` (width, height), where ``resize_depth`` of
+    ``depth`` has a depth (0 elsewhere): the block mean, or nearest neighbour, as ``resize_depth`` reads depths."""
+    (width, height) = tuple(size)
+    resized = resize_depth(depth, size)
+    if (spread.shape[1], spread.shape[0]) != (width, height):
+        values = torch.from_numpy(np.ascontiguousarray(spread, np.float32))[None]
+        spread = downsample_mean(values, (height, width))[0].numpy()
+    return np.where(resized > 0, spread, 0).astype(np.float32)

@@ -32,3 +32,15 @@ def downsample_depth(depth: Tensor, size: tuple[int, int]) -> Tensor:
     spread = F.max_pool2d(depth.unsqueeze(1), block) + F.max_pool2d(-depth.unsqueeze(1), block)
     keep = full & (spread <= MAX_BLOCK_SPREAD * max(block) * mean)
     return (mean * keep).squeeze(1)
+
+
+def downsample_mean(values: Tensor, size: tuple[int, int]) -> Tensor:
+    """``values`` ``(B, H, W)`` (a per-pixel quantity that is not a depth, such as a label's spread) at
+    ``size`` = (h, w): the block mean by integer factors, as :func:`downsample_depth` means depths; other
+    sizes: nearest neighbour at the new centres. Where the depth has no value is the caller's to mask."""
+    (H, W), (h, w) = values.shape[-2:], tuple(size)
+    if (H, W) == (h, w):
+        return values
+    if H % h or W % w or h > H or w > W:
+        return F.interpolate(values.unsqueeze(1), size=size, mode="nearest-exact").squeeze(1)
+    return F.avg_pool2d(values.unsqueeze(1), (H // h, W // w)).squeeze(1)

@@ -16,9 +16,10 @@ stages are deterministic (Open3D's Poisson is so only with ``n_threads=1``).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,15 +34,13 @@ from mvsself.pseudo.runner import Stage, run_stage
 from mvsself.pseudo.stages import (
     DepthFilter,
     FilterStage,
-    FuseStage,
     Fusion,
     Inference,
     InferStage,
     KeepAll,
-    LabelStage,
-    SurfaceStage,
     weights_fingerprint,
 )
+from mvsself.pseudo.strategies import LabelStrategy, MeshLabels, RoundParts
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
@@ -69,9 +68,19 @@ def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int
     return levels_for(net.n_levels, train[0], width) if train else net.n_levels
 
 
+# the parts of a labeler whose fields ``per_round`` may set round by round
+PARTS = ("inference", "consistency", "fusion", "surface", "labels")
+
+
 class PseudoLabeler:
     """Algorithm 1, lines 2-6. ``consistency=None`` turns filtering off (:class:`~mvsself.pseudo.stages.KeepAll`),
-    ``surface=None`` turns MLF off."""
+    ``surface=None`` turns MLF off; ``labels`` makes the labels from the filtered depths (default: the paper's
+    :class:`~mvsself.pseudo.strategies.MeshLabels`).
+
+    ``per_round`` sets fields of the parts round by round, a list of one value per round for each:
+    ``{"consistency": {"r_max": [2.0, 1.0]}}`` checks round 1's depths within 2 scene units and round 2's
+    within 1 (KD-MVS tightens its checks so); :meth:`for_round` gives the labeler of round ``k``.
+    """
 
     def __init__(
         self,
@@ -80,10 +89,45 @@ class PseudoLabeler:
         fusion: Fusion,
         surface: PoissonSurface | None,
         label_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
+        labels: LabelStrategy | None = None,
+        per_round: Mapping[str, Mapping[str, Sequence]] | None = None,
     ) -> None:
         self.inference, self.fusion, self.surface = inference, fusion, surface
+        self.labels = MeshLabels() if labels is None else labels
         self.consistency: DepthFilter = KeepAll() if consistency is None else consistency
         self.label_thresholds = tuple(label_thresholds)
+        self.per_round = {part: {k: list(v) for k, v in fields.items()} for part, fields in (per_round or {}).items()}
+        self._parts = {"inference": inference, "consistency": consistency, "fusion": fusion, "surface": surface}
+        self._parts["labels"] = self.labels
+        for part, fields in self.per_round.items():
+            if part not in PARTS:
+                raise ValueError(f"per_round sets the fields of {PARTS}, got {part!r}")
+            if not dataclasses.is_dataclass(self._parts[part]):
+                raise ValueError(f"per_round.{part}: this labeler has no {part} (it is off)")
+            known = {f.name for f in dataclasses.fields(self._parts[part])}
+            for name, values in fields.items():
+                if name not in known:
+                    raise ValueError(f"per_round.{part}.{name}: {part} has no field {name!r} (fields: {sorted(known)})")
+                if not values:
+                    raise ValueError(f"per_round.{part}.{name}: give one value per round, got an empty list")
+
+    def check_rounds(self, rounds: int) -> None:
+        """Every ``per_round`` list has one value per round."""
+        for part, fields in self.per_round.items():
+            for name, values in fields.items():
+                if len(values) != rounds:
+                    raise ValueError(
+                        f"per_round.{part}.{name} has {len(values)} values {values}, one per round is {rounds}"
+                    )
+
+    def for_round(self, k: int) -> PseudoLabeler:
+        """The labeler of round ``k`` (1-based): ``per_round``'s ``k``-th values in place of the parts' own."""
+        if not self.per_round:
+            return self
+        parts = dict(self._parts)
+        for part, fields in self.per_round.items():
+            parts[part] = dataclasses.replace(parts[part], **{name: values[k - 1] for name, values in fields.items()})
+        return PseudoLabeler(**parts, label_thresholds=self.label_thresholds)
 
     def run(
         self,
@@ -121,16 +165,21 @@ class PseudoLabeler:
             )
         infer = InferStage(layout, net, dataset, self.inference, light, n_levels)
         device = next(net.parameters()).device
-        last: FilterStage | SurfaceStage = FilterStage(layout, scenes, self.consistency, device, infer)
-        stages: list[Stage] = [infer, last]
-        if self.surface is not None:
-            fuse = FuseStage(layout, scenes, self.fusion, self.inference.image_set, light, last)
-            last = SurfaceStage(layout, scenes, self.surface, fuse)
-            stages += [fuse, last]
-        cameras = {s.name: self._training_cameras(datamodule, s) for s in scenes}
-        training_size = datamodule.training_size()
-        stages.append(LabelStage(layout, scenes, cameras, training_size, previous_labels, last, self.label_thresholds))
-        return stages
+        filtered = FilterStage(layout, scenes, self.consistency, device, infer, spread=self.labels.spread)
+        parts = RoundParts(
+            layout,
+            scenes,
+            filtered,
+            self.fusion,
+            self.surface,
+            self.inference.image_set,
+            light,
+            {s.name: self._training_cameras(datamodule, s) for s in scenes},
+            datamodule.training_size(),
+            previous_labels,
+            self.label_thresholds,
+        )
+        return [infer, filtered, *self.labels.stages(parts)]
 
     def _metrics(self, summaries: dict[str, dict]) -> dict[str, float]:
         metrics = {f"time/{stage}_s": summary["seconds"] for stage, summary in summaries.items()}
@@ -139,6 +188,7 @@ class PseudoLabeler:
             metrics["points"] = summaries["fuse"]["points"]
         quality = ("coverage", "abs_err", "median_bias", *(threshold_name(t) for t in self.label_thresholds))
         quality += tuple(f"model_{name}" for name in quality[1:])
+        quality += ("spread_median",)
         metrics.update({k: summaries["render"][k] for k in quality if k in summaries["render"]})
         return metrics
 

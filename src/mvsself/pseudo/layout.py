@@ -4,9 +4,11 @@ One folder per stage under the round's folder, per scene ``S``::
 
     infer/S/{view:08d}_depth.pfm  _conf.pfm  _cam.txt   depth, confidence and the camera they were inferred with
     filter/S/{view:08d}.pfm                            fused depths (0 = filtered out)
+    filter/S/{view:08d}_spread.pfm                     their spread (labels with a spread only)
     fuse/S.ply                                         points, colours, normals
     surface/S.ply                                      triangle mesh (absent when the scene was skipped)
     labels/S/{view:08d}.pfm                            pseudo labels at training resolution (0 = no label)
+    labels/S/{view:08d}_spread.pfm                     their spread (labels with a spread only)
 
 and ``manifest.json`` in each stage's folder (:class:`~mvsself.pseudo.manifest.StageDir`). The
 labels folder is what the data reads as its ``pseudo_dir`` (:func:`~mvsself.data.dataset.pseudo_label_path`).
@@ -18,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, NamedTuple
 
-from mvsself.data.dataset import pseudo_label_path
+from mvsself.data.dataset import pseudo_label_path, pseudo_spread_path
 
 
 class InferredFiles(NamedTuple):
@@ -60,6 +62,9 @@ class RoundLayout:
     def filtered(self, scene: str, view: int) -> Path:
         return self.stage_dir(self.FILTER) / scene / f"{view:08d}.pfm"
 
+    def filtered_spread(self, scene: str, view: int) -> Path:
+        return pseudo_spread_path(self.stage_dir(self.FILTER), scene, view)
+
     def cloud(self, scene: str) -> Path:
         return self.stage_dir(self.FUSE) / f"{scene}.ply"
 
@@ -68,3 +73,6 @@ class RoundLayout:
 
     def label(self, scene: str, view: int) -> Path:
         return pseudo_label_path(self.labels_dir, scene, view)
+
+    def label_spread(self, scene: str, view: int) -> Path:
+        return pseudo_spread_path(self.labels_dir, scene, view)

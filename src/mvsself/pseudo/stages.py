@@ -21,8 +21,8 @@ from typing import ClassVar, Protocol
 import numpy as np
 import torch
 
-from mvsself.data.dataset import MVSDataset, pseudo_label_path
-from mvsself.data.transforms import resize_depth, resize_image
+from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path
+from mvsself.data.transforms import resize_depth, resize_image, resize_spread
 from mvsself.eval.label_metrics import LabelledView, label_quality
 from mvsself.io import (
     atomic_write,
@@ -165,9 +165,11 @@ class FilterStage(Stage[tuple[int, int | None], None]):
     consistency: DepthFilter
     device: torch.device
     infer: InferStage
+    spread: bool = False  # also the kept depths' spread (for labels that carry one)
 
     def params(self) -> dict:
-        return asdict(self.consistency)
+        # a key only when on: the rounds made before spreads existed keep their fingerprints
+        return {**asdict(self.consistency), **({"spread": True} if self.spread else {})}
 
     def inputs(self) -> dict:
         return {"infer": self.infer.fingerprint}
@@ -180,7 +182,12 @@ class FilterStage(Stage[tuple[int, int | None], None]):
     def outputs(self, item: tuple[int, int | None]) -> list[Path]:
         i, view = item
         scene = self.scenes[i]
-        return [self.layout.filtered(scene.name, v) for v in (sorted(scene.pairs) if view is None else [view])]
+        return [path for v in (sorted(scene.pairs) if view is None else [view]) for path in self._files(scene, v)]
+
+    def _files(self, scene: Scene, view: int) -> list[Path]:
+        """One view's files, the depth last: its presence marks the view done."""
+        spread = [self.layout.filtered_spread(scene.name, view)] if self.spread else []
+        return [*spread, self.layout.filtered(scene.name, view)]
 
     def run(self, items: Sequence[tuple[int, int | None]]) -> Iterator[None]:
         """A scene's items together: its maps and their neighbours' are read once."""
@@ -195,7 +202,7 @@ class FilterStage(Stage[tuple[int, int | None], None]):
         scene is fused in view order and its files not yet written are written."""
         every = sorted(scene.pairs)
         unique = self.consistency.unique
-        todo = [v for v in every if unwritten([self.layout.filtered(scene.name, v)])] if unique else views
+        todo = [v for v in every if unwritten(self._files(scene, v))] if unique else views
         needed = set(every if unique else todo)
         for v in list(needed):
             needed.update(self.consistency.neighbours(scene.pairs, v, every))
@@ -206,6 +213,8 @@ class FilterStage(Stage[tuple[int, int | None], None]):
             maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
         fused = self.consistency.fuse_scene(maps, scene.pairs, self.device, every if unique else todo)
         for v in todo:
+            if self.spread:
+                write_pfm(self.layout.filtered_spread(scene.name, v), fused[v].spread)
             write_pfm(self.layout.filtered(scene.name, v), fused[v].depth)
 
     def summarise(self, results: list[None]) -> dict:
@@ -304,7 +313,13 @@ class SurfaceStage(Stage[Scene, dict]):
 @dataclass(frozen=True, eq=False)
 class LabelStage(Stage[Scene, None]):
     """The labels at the training size of every view (:class:`LabelSource`), and their quality against
-    ground truth where it exists."""
+    ground truth where it exists.
+
+    With ``spread`` each label has a spread too (scene units): a filtered depth's is the agreeing views'
+    standard deviation (:class:`~mvsself.recon.filter.FusedView`); a surface's, where a filtered depth lies
+    under it, that spread and the surface's distance from the depth added in quadrature, and
+    ``unchecked_spread`` where none does (the surface bridges a hole there, no view has checked it).
+    """
 
     name: ClassVar[str] = "render"
     folder: ClassVar[str] = RoundLayout.LABELS
@@ -317,13 +332,26 @@ class LabelStage(Stage[Scene, None]):
     previous_labels: Path | None  # the labels a scene without surface keeps
     upstream: SurfaceStage | FilterStage  # MLF: the surfaces; without: the filtered depths
     thresholds: tuple[float, ...]  # of the label quality
+    spread: bool = False
+    unchecked_spread: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.spread and not self.filter.spread:
+            raise ValueError("labels with a spread need the filter stage to write spreads (FilterStage(spread=True))")
+        if self.spread and self.mlf and self.unchecked_spread is None:
+            raise ValueError("surface labels with a spread need unchecked_spread (where no view checked them)")
 
     @property
     def mlf(self) -> bool:
         return isinstance(self.upstream, SurfaceStage)
 
+    @property
+    def filter(self) -> FilterStage:
+        return self.upstream.fuse.filter if isinstance(self.upstream, SurfaceStage) else self.upstream
+
     def params(self) -> dict:
-        return {"mlf": self.mlf, "training_size": self.training_size}
+        spread = {"spread": True, "unchecked_spread": self.unchecked_spread} if self.spread else {}
+        return {"mlf": self.mlf, "training_size": self.training_size, **spread}
 
     def inputs(self) -> dict:
         return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
@@ -332,7 +360,11 @@ class LabelStage(Stage[Scene, None]):
         return self.scenes
 
     def outputs(self, scene: Scene) -> list[Path]:
-        return [self.layout.label(scene.name, v) for v in sorted(scene.pairs)]
+        return [path for v in sorted(scene.pairs) for path in self._files(scene.name, v)]
+
+    def _files(self, scene: str, view: int) -> list[Path]:
+        """One view's files, the label last: its presence marks the view done."""
+        return [*([self.layout.label_spread(scene, view)] if self.spread else []), self.layout.label(scene, view)]
 
     def source(self, scene: Scene) -> LabelSource:
         if not self.mlf:
@@ -343,28 +375,54 @@ class LabelStage(Stage[Scene, None]):
         source = self.source(scene)
         raycaster = RaycastScene([read_mesh(self.layout.mesh(scene.name))]) if source is LabelSource.MESH else None
         for v in sorted(scene.pairs):
-            path = self.layout.label(scene.name, v)
-            if not unwritten([path]):
+            if not unwritten(self._files(scene.name, v)):
                 continue
             camera = self.cameras[scene.name][v]
             width, height = camera.image_size
+            if source is LabelSource.PREVIOUS:
+                self._keep_previous(scene.name, v, (height, width))
+                continue
             if source is LabelSource.MESH:
                 depth_range = (camera.depth_min, camera.depth_max())
                 label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
-                write_pfm(path, label.astype(np.float32))
-            elif source is LabelSource.FILTERED:
-                label = resize_depth(read_pfm(self.layout.filtered(scene.name, v)), (width, height))
-                write_pfm(path, label.astype(np.float32))
             else:
-                self._keep_previous(scene.name, v, path, (height, width))
+                label = resize_depth(read_pfm(self.layout.filtered(scene.name, v)), (width, height))
+            if self.spread:
+                write_pfm(self.layout.label_spread(scene.name, v), self._spread(scene.name, v, label))
+            write_pfm(self.layout.label(scene.name, v), label.astype(np.float32))
 
-    def _keep_previous(self, scene: str, view: int, path: Path, shape: tuple[int, int]) -> None:
-        previous = pseudo_label_path(self.previous_labels, scene, view) if self.previous_labels else None
-        if previous is not None and previous.is_file():
-            with atomic_write(path) as f:
+    def _spread(self, scene: str, view: int, label: np.ndarray) -> np.ndarray:
+        """The spread of ``label`` (training size), from the view's filtered depths and their spreads."""
+        size = (label.shape[1], label.shape[0])
+        filtered = read_pfm(self.layout.filtered(scene, view))
+        checked_depth = resize_depth(filtered, size)
+        checked = resize_spread(read_pfm(self.layout.filtered_spread(scene, view)), filtered, size)
+        if not self.mlf:
+            return checked
+        under = (label > 0) & (checked_depth > 0)
+        spread = np.where(label > 0, np.float32(self.unchecked_spread), 0)
+        spread[under] = np.hypot(checked[under], label[under] - checked_depth[under])
+        return spread.astype(np.float32)
+
+    def _keep_previous(self, scene: str, view: int, shape: tuple[int, int]) -> None:
+        """The previous round's label (and spread), else none; a previous label without a spread gets
+        ``unchecked_spread``."""
+        folder = self.previous_labels
+        previous = pseudo_label_path(folder, scene, view) if folder is not None else None
+        kept = previous is not None and previous.is_file()
+        if self.spread:
+            previous_spread = pseudo_spread_path(folder, scene, view) if folder is not None else None
+            if previous_spread is not None and previous_spread.is_file():
+                spread = read_pfm(previous_spread)
+            else:
+                labelled = read_pfm(previous) > 0 if kept else np.zeros(shape, bool)
+                spread = np.where(labelled, np.float32(self.unchecked_spread or 0), 0).astype(np.float32)
+            write_pfm(self.layout.label_spread(scene, view), spread)
+        if kept:
+            with atomic_write(self.layout.label(scene, view)) as f:
                 f.write(previous.read_bytes())
         else:
-            write_pfm(path, np.zeros(shape, np.float32))
+            write_pfm(self.layout.label(scene, view), np.zeros(shape, np.float32))
 
     def summarise(self, results: list[None]) -> dict:
         """Over every scene once all are labelled, in one order: the same sums however the work was shared."""
@@ -374,4 +432,13 @@ class LabelStage(Stage[Scene, None]):
             for v in sorted(s.pairs)
         ]
         sources = {s.name: self.source(s).value for s in self.scenes}
-        return {"sources": sources, **label_quality(views, self.thresholds)}
+        summary = {"sources": sources, **label_quality(views, self.thresholds)}
+        if self.spread:
+            spreads = [
+                read_pfm(self.layout.label_spread(s.name, v))[read_pfm(self.layout.label(s.name, v)) > 0]
+                for s in self.scenes
+                for v in sorted(s.pairs)
+            ]
+            labelled = np.concatenate(spreads)
+            summary["spread_median"] = float(np.median(labelled)) if labelled.size else float("nan")
+        return summary

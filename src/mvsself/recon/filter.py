@@ -17,7 +17,9 @@ whose depth there, brought back into view ``i``, has z-depth ``d_ji(x)`` and lan
 least ``min_confidence`` (the reference: 0.8). A kept pixel's fused depth is ``D_i(x)``, or with
 ``average=True`` the mean of ``D_i(x)`` and the agreeing ``d_ji(x)``: the average of the
 consistent matches along the reference ray (as MVSNet's fusion averages them), so noise that
-the views do not share falls by about ``sqrt(1 + agreeing)``. With ``unique=True`` the views
+the views do not share falls by about ``sqrt(1 + agreeing)``. The *spread* of a kept pixel is the
+standard deviation of those depths, ``D_i(x)`` and the agreeing ``d_ji(x)`` (population: zero when they
+are equal; KD-MVS's ``sigma`` of its soft labels). With ``unique=True`` the views
 of a scene are fused in order and a pixel that an earlier view's kept pixel was matched with
 (the source pixel nearest ``x_j``) is not emitted again (fusibile: each pixel used once), so a
 surface seen by many views is not stacked many times over.
@@ -44,10 +46,16 @@ Pairs = dict[int, list[tuple[int, float]]]
 @dataclass
 class FusedView:
     """One view's result: ``depth`` (H, W) fused depth where emitted (0 elsewhere), ``consistent``
-    (H, W) bool where the checks passed (before ``unique`` removed pixels used already)."""
+    (H, W) bool where the checks passed (before ``unique`` removed pixels used already), ``spread`` (H, W)
+    the agreeing depths' standard deviation where emitted (0 elsewhere; scene units)."""
 
     depth: np.ndarray
     consistent: np.ndarray
+    spread: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.spread is None:
+            self.spread = np.zeros(self.depth.shape, np.float32)
 
     @property
     def emitted(self) -> np.ndarray:
@@ -144,9 +152,10 @@ class ConsistencyFilter(ConsistencyParams):
         emitted = consistent
         if used is not None and view in used:
             emitted = emitted & ~torch.from_numpy(used[view]).to(device)
-        fused = depth_ref
-        if self.average:
-            fused = (depth_ref + (depth_back * agree).sum(0)) / (1 + count)
+        mean = (depth_ref + (depth_back * agree).sum(0)) / (1 + count)
+        fused = mean if self.average else depth_ref
+        squares = (depth_ref - mean).square() + ((depth_back - mean).square() * agree).sum(0)
+        spread = (squares / (1 + count)).sqrt()
         if used is not None:
             matched = agree & emitted
             for k, s in enumerate(neighbours):
@@ -154,8 +163,8 @@ class ConsistencyFilter(ConsistencyParams):
                 uv = uv_src[k][matched[k]].round().long().cpu().numpy()
                 marks = used.setdefault(s, np.zeros((h, w), bool))
                 marks[uv[:, 1].clip(0, h - 1), uv[:, 0].clip(0, w - 1)] = True
-        out = torch.where(emitted, fused, torch.zeros_like(fused))
-        return FusedView(out.cpu().numpy().astype(np.float32), consistent.cpu().numpy())
+        out, spread = (torch.where(emitted, x, torch.zeros_like(x)).cpu().numpy() for x in (fused, spread))
+        return FusedView(out.astype(np.float32), consistent.cpu().numpy(), spread.astype(np.float32))
 
     def fuse_scene(
         self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Iterable[int] | None = None

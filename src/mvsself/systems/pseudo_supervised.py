@@ -20,5 +20,5 @@ class PseudoSupervisedMVSModule(MVSModule):
         if "depth" not in batch:
             raise ValueError("pseudo-supervised training needs labels: set data.depth_source.train to pseudo or gt")
         out = self(batch)
-        terms = self.loss(out.depths, batch["depth"])
+        terms = self.loss(out.depths, batch["depth"], batch.get("depth_spread"))
         return self.training_loss(terms, batch)

@@ -13,10 +13,16 @@ than more unsupervised steps; negative: worse), in ``gap_closed/<metric>``. Metr
 arm (``init/``, ``unsup/``, ``labels/``, ``truth/``); ``report.md`` tabulates the arms. A rerun into the
 same folder keeps finished arms and evaluations. ``ckpt=`` starts every arm from that initialisation
 instead of training one.
+
+``control.arms`` runs some of the arms only, and ``control.compare_with`` takes the others' scores from a
+finished control run of the same initialisation (the same file's bytes), seed and ``steps``: label
+strategies (``pseudo/labels``) are compared against one unsupervised and one ground-truth arm so, each
+strategy a job of a multirun (experiment=control_cpu's header).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -24,11 +30,12 @@ import time
 from pathlib import Path
 
 import lightning as L
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsself import dist
 from mvsself.eval.report import write_pipeline_report
 from mvsself.io import atomic_write
+from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import weights_path
 from mvsself.tasks.building import build_system, build_trainer
 from mvsself.tasks.inputs import check_inputs
@@ -49,7 +56,9 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     steps = int(cfg.control.steps)
     init = Path(cfg.ckpt) if cfg.ckpt else weights_path(checkpoints / "unsup_final.pt")
     trained_here = not cfg.ckpt and not init.is_file()
+    arms = _arms(cfg)
     check_inputs(cfg, [] if trained_here else [init], pseudo_labels=True, evaluation=True)
+    compared = _compared_arms(cfg, init, arms) if cfg.control.get("compare_with") else {}
     start = time.perf_counter()
     if trained_here:
         train_unsup_from(cfg, run_dir, {}, None, evaluate=False)
@@ -58,23 +67,67 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     metrics["time/init_s"] = time.perf_counter() - start
 
     models = {"init": init} if cfg.control.evaluate_init else {}
-    for arm in ARMS:
+    for arm in arms:
         start = time.perf_counter()
         models[arm] = _train_arm(cfg, run_dir, arm, init, steps, metrics)
         metrics[f"time/{arm}_s"] = time.perf_counter() - start
 
     evaluate_stages(cfg, models, run_dir, metrics)
+    metrics.update(compared)
     metrics.update(gap_closed(metrics))
     for key in GAP_METRICS:
         if f"gap_closed/{key}" in metrics:
             log.info("gap closed by the labels, %s: %.3f", key, metrics[f"gap_closed/{key}"])
-    dist.on_rank_zero(lambda: write_pipeline_report(run_dir, metrics, list(models), 0, cfg.depth_thresholds))
+    shown = [*models, *(arm for arm in ARMS if arm not in models and any(k.startswith(f"{arm}/") for k in compared))]
+    dist.on_rank_zero(lambda: write_pipeline_report(run_dir, metrics, shown, 0, cfg.depth_thresholds))
+
+
+def _arms(cfg: DictConfig) -> list[str]:
+    arms = list(cfg.control.get("arms") or ARMS)
+    unknown = [arm for arm in arms if arm not in ARMS]
+    if unknown or len(set(arms)) != len(arms):
+        raise ValueError(f"control.arms: each of {ARMS} at most once, got {arms}")
+    return [arm for arm in ARMS if arm in arms]
+
+
+def _compared_arms(cfg: DictConfig, init: Path, arms: list[str]) -> dict[str, float]:
+    """The scores (``<arm>/...`` and ``time/<arm>_s``) of the arms not run here, from the finished control run
+    ``control.compare_with``, after checking that it started from the same initialisation, seed and steps."""
+    other = Path(cfg.control.compare_with)
+    files = {name: other / name for name in ("metrics.json", "config.yaml")}
+    for path in files.values():
+        if not path.is_file():
+            raise FileNotFoundError(f"control.compare_with: {path} is missing; is {other} a finished task=control run?")
+    other_cfg = OmegaConf.load(files["config.yaml"])
+    other_init = other_cfg.get("ckpt") or weights_path(other / "checkpoints" / "unsup_final.pt")
+    other_init = Path(other_init)
+    if not init.is_file() or not other_init.is_file() or _digest(init) != _digest(other_init):
+        raise ValueError(
+            f"control.compare_with: {other} started from {other_init}, not the same weights as this run's {init}"
+        )
+    for key, mine in (("seed", cfg.seed), ("control.steps", cfg.control.steps)):
+        theirs = OmegaConf.select(other_cfg, key)
+        if theirs != mine:
+            raise ValueError(f"control.compare_with: {files['config.yaml']} has {key}={theirs}, this run {mine}")
+    taken = [arm for arm in ARMS if arm not in arms]
+    scores = json.loads(files["metrics.json"].read_text())
+    found = {k: v for k, v in scores.items() if any(k.startswith(f"{arm}/") or k == f"time/{arm}_s" for arm in taken)}
+    missing = [arm for arm in taken if not any(k.startswith(f"{arm}/") for k in found)]
+    if missing:
+        raise ValueError(f"control.compare_with: {files['metrics.json']} has no scores of the arm(s) {missing}")
+    log.info("control: arms %s from %s", taken, other)
+    return found
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def gap_closed(metrics: dict) -> dict[str, float]:
     """``gap_closed/<key>`` = (unsup - labels) / (unsup - truth) for every error in ``GAP_METRICS`` (and per test
     scan's cloud) that all three arms have; NaN where the truth is no better than more unsupervised steps."""
-    keys = set(GAP_METRICS) | {k.removeprefix("truth/") for k in metrics if k.startswith("truth/test/scan")}
+    per_scan = {k.removeprefix("truth/") for k in metrics if k.startswith("truth/test/scan")}
+    keys = set(GAP_METRICS) | {k for k in per_scan if k.endswith(GAP_METRICS)}
     out = {}
     for key in sorted(keys):
         values = [metrics.get(f"{arm}/{key}") for arm in ARMS]
@@ -111,6 +164,8 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int,
     with open_dict(arm_cfg):
         if arm == "truth":
             arm_cfg.data.depth_source.train = "gt"
+            if arm_cfg.pseudo.loss in SPREAD_KINDS:  # the truth has no spread: the paper's L1 on it
+                arm_cfg.pseudo.loss = "l1"
     datamodule = prepare_data(arm_cfg, {})
     system = "unsupervised" if arm == "unsup" else "pseudo_supervised"
     module = build_system(arm_cfg, system, ckpt=init, **({"optimizer": {"lr": lr}} if lr is not None else {}))

@@ -6,6 +6,7 @@ line reports without a traceback, exit code 2)."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -16,8 +17,11 @@ from omegaconf import DictConfig
 from mvsself.data import SyntheticDataModule
 from mvsself.data.datamodules import SPLITS
 from mvsself.data.synthetic import SyntheticWriter
+from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import checked_state_dict
 from mvsself.tasks.building import build_datamodule
+
+log = logging.getLogger(__name__)
 
 
 def check_inputs(
@@ -29,13 +33,26 @@ def check_inputs(
     """The checks a task asks, cheapest first: the config values of the pseudo-label round (``pseudo_labels``)
     and of the evaluation (``evaluation``), every given checkpoint, the data."""
     if pseudo_labels:
-        hydra.utils.instantiate(cfg.pseudo.callback)  # the filter's, fusion's and surface's values
+        callback = hydra.utils.instantiate(cfg.pseudo.callback)  # the filter's, fusion's and surface's values
+        check_label_loss(cfg, callback.labeler.labels.spread)
     if evaluation:
         hydra.utils.instantiate(cfg.eval.consistency)
     for path in checkpoints:
         if path:
             check_checkpoint(cfg, path)
     check_data(cfg)
+
+
+def check_label_loss(cfg: DictConfig, labels_have_spread: bool) -> None:
+    """The loss on the labels can be computed from them: the losses that weigh by a spread need labels that have one."""
+    kind = cfg.pseudo.get("loss", "l1")
+    if kind in SPREAD_KINDS and not labels_have_spread:
+        raise ValueError(
+            f"pseudo.loss={kind} weighs each label by its spread, and these labels have none "
+            f"({cfg.pseudo.labels._target_}): choose pseudo/labels=soft or set pseudo.labels.spread=true"
+        )
+    if labels_have_spread and kind not in SPREAD_KINDS:
+        log.warning("the labels have a spread that pseudo.loss=%s does not use (those that do: %s)", kind, SPREAD_KINDS)
 
 
 def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:

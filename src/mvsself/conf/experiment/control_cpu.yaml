@@ -7,6 +7,10 @@
 #   python run.py -m experiment=control_cpu seed=1,2,3
 #   python run.py task=summary summary.dir=outputs/experiment/control_cpu/<time> \
 #     'summary.metrics=[gap_closed/pcd/overall,gap_closed/depth/abs_err,unsup/pcd/overall,labels/pcd/overall,truth/pcd/overall]'
+# The label strategies (conf/pseudo/labels) against one seed's finished job <run>: only their label arms,
+# the unsupervised and ground-truth arms' scores taken from <run> (same initialisation, seed and steps):
+#   python run.py -m experiment=control_cpu seed=2 'pseudo/labels=mesh,consistency,soft' 'control.arms=[labels]' \
+#     ckpt=<run>/checkpoints/unsup_final.pt control.compare_with=<run>
 defaults:
   - override /data: synthetic
   - override /trainer: cpu

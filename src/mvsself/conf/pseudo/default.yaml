@@ -4,6 +4,9 @@
 defaults:
   - /schema/pseudo@_here_
   - _self_
+  # How the filtered depths become labels: mesh (the paper's), consistency (no mesh) or soft (with a spread),
+  # conf/pseudo/labels/. Compare them: python run.py -m pseudo/labels=mesh,consistency,soft
+  - labels: mesh
 
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 # Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
@@ -16,8 +19,11 @@ batches_per_epoch: 120
 # initialisation, as the reference retrains every iteration; it needs long rounds: 300 steps from scratch
 # at 1e-3 converged in 2 of 4 fits here, on labels and on ground truth alike, docs/results.md).
 weights: continue
-# Loss on the labels: l1 (paper eq. 1) or smooth_l1 (the reference code's, beta 1 scene unit).
+# Loss on the labels: l1 (paper eq. 1) or smooth_l1 (the reference code's, beta 1 scene unit); for labels
+# with a spread also weighted_l1 or gaussian_nll (losses/pseudo.py), whose per-pixel scale is at least
+# min_spread (scene units: a quarter of the default r_max).
 loss: l1
+min_spread: 0.5
 # Learning rate of the self-training (null: optim's). Fine-tuning short CPU rounds at 1e-3 made the
 # held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
 lr: 2.5e-4
@@ -34,6 +40,10 @@ consistency:
   disparity_max: null
   average: true
   unique: false
+# Values that change round by round, one per round, for the labeler's parts (inference, consistency, fusion,
+# surface, labels); the others keep the values above. KD-MVS tightens its checks so:
+#   python run.py '+pseudo.per_round={consistency: {r_max: [2.0, 1.0]}}'
+per_round: {}
 
 callback:
   root: ${paths.output_dir}/pseudo
@@ -44,6 +54,8 @@ callback:
   progress: true
   labeler:
     label_thresholds: ${depth_thresholds}
+    labels: ${pseudo.labels}
+    per_round: ${pseudo.per_round}
     # HRR: the high-resolution images with more levels (n_levels null = training levels +
     # log2 of the size ratio). LRI ablation: image_set=train.
     inference:

@@ -22,6 +22,7 @@ pseudo_supervised:
   loss:
     _target_: mvsself.losses.PseudoDepthLoss
     kind: ${oc.select:pseudo.loss,l1}
+    min_spread: ${oc.select:pseudo.min_spread,0.5}
   optimizer: ${optim.optimizer}
   scheduler: ${oc.select:optim.scheduler,null}
   depth_thresholds: ${depth_thresholds}

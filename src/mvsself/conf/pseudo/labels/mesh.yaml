@@ -1,0 +1,12 @@
+# @package pseudo
+# The paper's labels (MLF, sec. 3.3): the filtered depths fused, meshed by Screened Poisson (callback.labeler.surface)
+# and ray-cast into every view. Keys and types: conf/schema.py::MeshLabelsSchema.
+defaults:
+  - /schema/mesh_labels@labels
+  - _self_
+
+labels:
+  # a spread per label, for the weighted_l1 or gaussian_nll losses: the filtered depth's spread and the mesh's
+  # distance from it where a filtered depth lies under the label, unchecked_spread (scene units) elsewhere
+  spread: false
+  unchecked_spread: null
