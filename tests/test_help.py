@@ -28,7 +28,9 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
         for keep in (_is_hydra_group, lambda g: not _is_hydra_group(g)):  # Hydra's: seconds each
             assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
-    assert groups["schema"] == ["consistency", "fusion", "generator", "inference", "pseudo", "surface"]
+    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "mesh_labels", "pseudo", "surface"]
+    assert groups["schema"] == schemas
+    assert groups["pseudo/labels"] == ["consistency", "mesh", "soft"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
 
 
@@ -62,7 +64,8 @@ def test_help_lists_user_groups_and_prints_the_overridden_config(tmp_path):
         "mygroup/sub: two",
         "viasearchpath: three",
         "experiment/ablation/filtering: off, on",
-        "schema: consistency, fusion, generator, inference, pseudo, surface",
+        "schema: consistency, consistency_labels, fusion, generator, inference, mesh_labels, pseudo, surface",
+        "pseudo/labels: consistency, mesh, soft",
         "== Config ==",
         "    r_max: 3.0",
     ):
