@@ -396,10 +396,17 @@ def test_control_trains_three_arms_from_one_initialisation_and_resumes(tiny_synt
     assert again["time/unsup_s"] < 1 and again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
     assert again["labels/pseudo/coverage"] == metrics["labels/pseudo/coverage"]
 
+
+@pytest.mark.slow  # about a minute: a control job, then a label strategy's arm against it
+def test_a_label_strategy_arm_is_compared_with_a_finished_control_run(tiny_synthetic, tmp_path):
+    root, generator = tiny_synthetic
+    base = ["task=control", f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE]
+    metrics = run_task(_compose([*base, "control.evaluate_init=false"]), run_dir=tmp_path)
+
     # another label strategy's arm alone, against this run's unsupervised and ground-truth arms
     init = tmp_path / "checkpoints" / "unsup_final.pt"
     soft = [f"ckpt={init}", "pseudo/labels=soft", "control.arms=[labels]", f"control.compare_with={tmp_path}"]
-    soft_cfg_overrides = ["task=control", f"data.root={root}", *generator_overrides(generator), *TINY_PIPELINE, *soft]
+    soft_cfg_overrides = [*base, *soft]
     soft_cfg = _compose(soft_cfg_overrides)
     compared = run_task(soft_cfg, run_dir=tmp_path / "soft")
     assert not (tmp_path / "soft" / "checkpoints" / "control_unsup.pt").exists()

@@ -28,8 +28,8 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
         for keep in (_is_hydra_group, lambda g: not _is_hydra_group(g)):  # Hydra's: seconds each
             assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
-    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "mesh_labels", "pseudo", "surface"]
-    assert groups["schema"] == schemas
+    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "mesh_labels", "pseudo"]
+    assert groups["schema"] == [*schemas, "surface"]
     assert groups["pseudo/labels"] == ["consistency", "mesh", "soft"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
 
