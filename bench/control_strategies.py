@@ -47,13 +47,22 @@ def _config(run: Path) -> dict:
 
 
 def _strategy(job: Path) -> str:
-    """The job's label strategy (and loss where not the strategy's own) from its overrides."""
+    """The job's label strategy (with its loss where not the strategy's own, and the synthesis term beside the
+    labels if it has one) from its overrides."""
     overrides = (
         yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text()) if job.joinpath(".hydra").is_dir() else []
     )
-    name = next((o.split("=", 1)[1] for o in overrides if o.startswith("pseudo/labels=")), "mesh")
-    loss = next((o.split("=", 1)[1] for o in overrides if o.startswith("pseudo.loss=")), None)
-    return f"{name}, {loss}" if loss else name
+
+    def given(key: str) -> str | None:
+        return next((o.split("=", 1)[1] for o in overrides if o.startswith(f"{key}=")), None)
+
+    name = given("pseudo/labels") or "mesh"
+    loss, weight = given("pseudo.loss"), given("pseudo.synthesis.weight")
+    if loss:
+        name = f"{name}, {loss}"
+    if weight and float(weight) > 0:
+        name = f"{name}, synthesis x{weight} on {given('pseudo.synthesis.where') or 'unlabelled'}"
+    return name
 
 
 def _fmt(value, percent: bool = False) -> str:

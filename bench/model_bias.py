@@ -16,7 +16,8 @@ absolute error and the share within 2 scene units, over the pixels with ground t
   in the two halves.
 * ``--centre-range``: sweep each sample over a range of the same width centred on its median true
   depth (a diagnostic with ground truth, never a method).
-* ``--labels DIR`` (train split): the same errors against a round's pseudo labels.
+* ``--labels DIR`` (train split): the same errors against a round's pseudo labels, and against the truth
+  split by whether a pixel has a label (where the model learns from labels and where nothing holds it).
 
     python bench/model_bias.py RUN RUN/checkpoints/unsup_final.pt --split train,val --bn running,batch --coarse
     python bench/model_bias.py RUN RUN/checkpoints/iter1.pt --split train --labels RUN/pseudo/round1/labels
@@ -111,6 +112,8 @@ def measure(net, dataset, args, bn: str) -> dict[str, dict[str, float]]:
                     read_pfm(pseudo_label_path(args.labels, dataset.scenes[key.scene].name, key.ref_view))
                 )[None]
                 tally.add("final vs labels", out.depth, label, (truth > 0) & (label > 0))
+                tally.add("final where labelled", out.depth, truth, (truth > 0) & (label > 0))
+                tally.add("final where unlabelled", out.depth, truth, (truth > 0) & (label == 0))
             if args.per_level:
                 for level, level_depth in enumerate(out.depths):
                     target = label_at(truth, level_depth.shape[-2:])

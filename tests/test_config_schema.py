@@ -43,6 +43,7 @@ def _composition_error(overrides) -> str:
         ("pseudo.callback.labeler.surface.dept=9", "dept"),
         ("pseudo.callback.labeler.fusion.voxel=1", "voxel"),
         ("pseudo.callback.labeler.inference.image_sets=hr", "image_sets"),
+        ("pseudo.synthesis.wieght=1", "wieght"),
     ],
 )
 def test_a_typo_in_an_override_fails_naming_the_key(override, key):
@@ -60,6 +61,7 @@ def test_a_typo_in_an_override_fails_naming_the_key(override, key):
         ("data.generator.image_size=128", "data.generator.image_size"),
         ("pseudo.callback.labeler.surface.depth=1.5", "pseudo.callback.labeler.surface.depth"),
         ("pseudo.rounds=two", "pseudo.rounds"),
+        ("pseudo.synthesis.weight=strong", "pseudo.synthesis.weight"),
     ],
 )
 def test_a_value_of_the_wrong_type_fails_naming_the_key(override, key):

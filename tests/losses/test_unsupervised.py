@@ -147,3 +147,32 @@ def test_bad_loss_options():
         SynthesisLoss({"gradient": 1.0})
     with pytest.raises(ValueError, match="synthesis must be"):
         SynthesisLoss(WEIGHTS, synthesis="magic")
+
+
+def test_every_pixel_selected_is_the_plain_loss_and_a_selection_counts_only_its_pixels():
+    images, K, E, hyp = _scene()
+    prob = _one_hot(4).clone()
+    prob[..., : W // 2] = _one_hot(0)[..., : W // 2]  # wrong (100 in front of the plane) on the left half
+    out = _output(images, K, E, hyp, prob)
+    loss = SynthesisLoss(WEIGHTS)
+    plain = loss(out, E)
+    everything = loss(out, E, [torch.ones(1, H, W, dtype=torch.bool)])
+    assert all(torch.equal(plain[k], everything[k]) for k in plain)
+    right = torch.zeros(1, H, W, dtype=torch.bool)
+    right[..., W // 2 + 2 :] = True  # right of the depth step, which the smoothness term also skips then
+    selected = loss(out, E, [right])
+    correct = loss(_output(images, K, E, hyp, _one_hot(4)), E, [right])
+    assert selected["gradient"] < 0.2 * plain["gradient"] and selected["ssim"] < 0.2 * plain["ssim"]
+    assert torch.allclose(selected["total"], correct["total"], atol=1e-12)  # the left half does not count
+    assert selected["valid_fraction"] <= right.double().mean()
+
+
+def test_smoothness_over_selected_pixels_counts_the_pairs_inside_them():
+    image = torch.zeros(1, 3, H, W, dtype=torch.float64)
+    depth = torch.full((1, H, W), 500.0, dtype=torch.float64)
+    depth[..., W // 2 :] = 600.0  # a step between columns W/2 - 1 and W/2
+    everything = torch.ones(1, H, W, dtype=torch.bool)
+    assert torch.equal(smoothness(depth, image, everything), smoothness(depth, image))
+    apart = everything.clone()
+    apart[..., W // 2] = False  # no selected pair straddles the step
+    assert smoothness(depth, image, apart) == 0 and smoothness(depth, image) > 0

@@ -105,6 +105,15 @@ class RoundsCallbackSchema:
 
 
 @dataclass
+class SynthesisTermSchema:
+    """``pseudo.synthesis``: the unsupervised loss beside the labels while self-training
+    (``systems.PseudoSupervisedMVSModule``'s ``synthesis_weight`` and ``synthesis_where``)."""
+
+    weight: float = MISSING
+    where: str = MISSING
+
+
+@dataclass
 class PseudoSchema:
     """The ``pseudo`` group: the self-training's rounds, the consistency filter the labels are kept by
     (``consistency``, which the labeler refers to) and the callback that runs them. Values: conf/pseudo/."""
@@ -116,6 +125,7 @@ class PseudoSchema:
     loss: str = MISSING
     min_spread: float = MISSING
     lr: float | None = MISSING
+    synthesis: SynthesisTermSchema = MISSING
     consistency: ConsistencySchema = MISSING
     labels: Any = MISSING  # its schema comes with its file in conf/pseudo/labels
     per_round: dict[str, Any] = MISSING

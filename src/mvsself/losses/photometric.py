@@ -60,15 +60,21 @@ def ssim_error(synthesized: Tensor, reference: Tensor) -> Tensor:
     return (1 - ssim(synthesized, reference)).mean(dim=-3)
 
 
-def smoothness(depth: Tensor, image: Tensor) -> Tensor:
+def smoothness(depth: Tensor, image: Tensor, pixels: Tensor | None = None) -> Tensor:
     """Edge-aware smoothness of the mean-normalised inverse depth (scalar per batch, mean over pixels).
 
     ``depth`` ``(B, H, W)`` > 0; ``image`` ``(B, 3, H, W)``. ``|d_u D~| exp(-|d_u I|) + |d_v D~| exp(-|d_v I|)``
-    with ``D~ = (1/D) / mean(1/D)`` per sample, image gradients averaged over channels.
+    with ``D~ = (1/D) / mean(1/D)`` per sample, image gradients averaged over channels. ``pixels``
+    ``(B, H, W)`` bool: only the differences between two such pixels count (the mean is over those).
     """
     inverse = 1.0 / depth.clamp_min(torch.finfo(depth.dtype).tiny)
     normalized = inverse / inverse.mean(dim=(-2, -1), keepdim=True)
     dx, dy = image_gradients(normalized)
     ix, iy = image_gradients(image)
     wx, wy = torch.exp(-ix.abs().mean(dim=-3)), torch.exp(-iy.abs().mean(dim=-3))
-    return (dx.abs() * wx)[..., :, :-1].mean() + (dy.abs() * wy)[..., :-1, :].mean()
+    ex, ey = (dx.abs() * wx)[..., :, :-1], (dy.abs() * wy)[..., :-1, :]
+    if pixels is None:
+        return ex.mean() + ey.mean()
+    px = (pixels[..., :, 1:] & pixels[..., :, :-1]).to(ex.dtype)
+    py = (pixels[..., 1:, :] & pixels[..., :-1, :]).to(ey.dtype)
+    return (ex * px).sum() / px.sum().clamp_min(1) + (ey * py).sum() / py.sum().clamp_min(1)

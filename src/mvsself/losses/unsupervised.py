@@ -11,7 +11,7 @@ photometric error count, so a source that cannot see the pixel does not pull the
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -71,7 +71,9 @@ class SynthesisLoss(nn.Module):
         self.synthesis, self.min_valid_mass, self.best_k = synthesis, min_valid_mass, best_k
         self.vgg = VGGPerceptual(vgg_weights) if self.weights["perceptual"] > 0 else None
 
-    def forward(self, output, extrinsics: Tensor) -> dict[str, Tensor]:
+    def forward(self, output, extrinsics: Tensor, pixels: Sequence[Tensor] | None = None) -> dict[str, Tensor]:
+        """``pixels``: per level ``(B, H_l, W_l)`` bool, the reference pixels the loss counts (None: all; the
+        self-training's synthesis term counts the pixels without a label, ``systems.pseudo_supervised``)."""
         zero = output.depths[0].new_zeros(())
         terms = dict.fromkeys(TERMS, zero)
         valid_fraction = zero
@@ -90,6 +92,9 @@ class SynthesisLoss(nn.Module):
             else:
                 synthesized, valid = synthesize(images, intrinsics, extrinsics, output.depths[level].unsqueeze(1))
             reference = images[:, 0]
+            selected_pixels = None if pixels is None else pixels[level]
+            if selected_pixels is not None:
+                valid = valid & selected_pixels.unsqueeze(1)
             n_src = synthesized.shape[1]
             grad = torch.stack([gradient_error(synthesized[:, i], reference) for i in range(n_src)], dim=1)
             ssim = torch.stack([ssim_error(synthesized[:, i], reference) for i in range(n_src)], dim=1)
@@ -103,7 +108,7 @@ class SynthesisLoss(nn.Module):
             if self.vgg is not None:
                 perceptual = sum(self.vgg.distance(synthesized[:, i], reference, valid[:, i]) for i in range(n_src))
                 terms["perceptual"] = terms["perceptual"] + perceptual / n_src
-            terms["smoothness"] = terms["smoothness"] + smoothness(output.depths[level], reference)
+            terms["smoothness"] = terms["smoothness"] + smoothness(output.depths[level], reference, selected_pixels)
             valid_fraction = valid_fraction + valid.float().mean() / n_levels
         total = sum(self.weights[name] * value for name, value in terms.items())
         return {"total": total, **terms, "valid_fraction": valid_fraction}

@@ -34,21 +34,26 @@ class MVSModule(L.LightningModule):
         scheduler: Callable | Mapping | None = None,
         depth_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
         on_nonfinite: str = "raise",
+        own_parts: Mapping[str, Any] | None = None,
+        own_settings: Mapping[str, Any] | None = None,
     ) -> None:
+        """``own_parts`` / ``own_settings``: a subclass's further arguments, parts (objects or nodes, built here
+        into attributes of their names) and plain values, kept as hyperparameters beside the shared ones."""
         super().__init__()
         if on_nonfinite not in ("raise", "skip"):
             raise ValueError(f"on_nonfinite must be 'raise' or 'skip', got {on_nonfinite!r}")
         if optimizer is None:
             raise ValueError(f"{type(self).__name__} needs an optimizer (a partial constructor or a Hydra node)")
-        parts = {"net": net, "loss": loss, "optimizer": optimizer, "scheduler": scheduler}
+        parts = {"net": net, "loss": loss, "optimizer": optimizer, "scheduler": scheduler, **(own_parts or {})}
         nodes = {name: _plain(part) for name, part in parts.items() if _is_node(part)}
-        self.save_hyperparameters(
-            {**nodes, "depth_thresholds": list(depth_thresholds), "on_nonfinite": on_nonfinite}, logger=False
-        )
+        settings = {"depth_thresholds": list(depth_thresholds), "on_nonfinite": on_nonfinite, **(own_settings or {})}
+        self.save_hyperparameters({**nodes, **settings}, logger=False)
         built = {name: hydra.utils.instantiate(node) if name in nodes else parts[name] for name, node in parts.items()}
         self.net = built["net"]
         self.loss = built["loss"] if built["loss"] is not None else self.default_loss()
         self.optimizer_factory, self.scheduler_factory = built["optimizer"], built["scheduler"]
+        for name in own_parts or {}:
+            setattr(self, name, built[name])
         self.on_nonfinite = on_nonfinite
         self.val_depth = DepthMetrics(depth_thresholds)
 

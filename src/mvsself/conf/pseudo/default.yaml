@@ -27,6 +27,13 @@ min_spread: 0.5
 # Learning rate of the self-training (null: optim's). Fine-tuning short CPU rounds at 1e-3 made the
 # held-out error swing between 4.6 and 12.0 mm across seeds after 100 steps; 2.5e-4: 4.3 and 5.3.
 lr: 2.5e-4
+# The unsupervised loss (conf/loss) beside the labels while self-training, with this weight, on the pixels
+# without a label at each level (where: unlabelled) or on every pixel (all). 0: labels only, the paper's.
+# Its gradient is about 1/100 of the labels' L1 (a 450-step initialisation, bench/loss_balance.py): a weight
+# near 100 gives the two the same pull.
+synthesis:
+  weight: 0.0
+  where: unlabelled
 # Filtering (recon/filter.py): keep a depth seen consistently (depth re-projection error <= r_max: scene
 # units, or a fraction of the depth with relative: true) by more than n_min neighbour views
 # (callback.labeler.consistency: null = filtering off).

@@ -23,6 +23,10 @@ pseudo_supervised:
     _target_: mvsself.losses.PseudoDepthLoss
     kind: ${oc.select:pseudo.loss,l1}
     min_spread: ${oc.select:pseudo.min_spread,0.5}
+  # the unsupervised loss beside the labels (pseudo.synthesis; built only with a weight above 0)
+  synthesis: ${loss}
+  synthesis_weight: ${oc.select:pseudo.synthesis.weight,0.0}
+  synthesis_where: ${oc.select:pseudo.synthesis.where,unlabelled}
   optimizer: ${optim.optimizer}
   scheduler: ${oc.select:optim.scheduler,null}
   depth_thresholds: ${depth_thresholds}
