@@ -392,8 +392,11 @@ def test_control_trains_three_arms_from_one_initialisation_and_resumes(tiny_synt
     assert "gap_closed/depth/abs_err" in metrics and "labels/pseudo/coverage" in metrics
     assert 0 <= metrics["labels/pseudo/coverage"] <= 1
     assert "| truth |" in (tmp_path / "report.md").read_text()
+    trained = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "checkpoints").glob("*.pt")}
     again = run_task(cfg, run_dir=tmp_path)  # every arm and evaluation kept, the round's measures too
-    assert again["time/unsup_s"] < 1 and again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "checkpoints").glob("*.pt")} == trained
+    assert again["time/unsup_s"] == metrics["time/unsup_s"] > 0  # the time it took when it was trained
+    assert again["truth/pcd/overall"] == metrics["truth/pcd/overall"]
     assert again["labels/pseudo/coverage"] == metrics["labels/pseudo/coverage"]
 
 

@@ -11,8 +11,8 @@ Every model (the initialisation too) is scored on the held-out views and on ever
 labels close is ``(unsup - labels) / (unsup - truth)`` of each error (1: as good as the truth; 0: no better
 than more unsupervised steps; negative: worse), in ``gap_closed/<metric>``. Metrics are prefixed by the
 arm (``init/``, ``unsup/``, ``labels/``, ``truth/``); ``report.md`` tabulates the arms. A rerun into the
-same folder keeps finished arms and evaluations. ``ckpt=`` starts every arm from that initialisation
-instead of training one.
+same folder keeps finished arms (with the times they took) and evaluations. ``ckpt=`` starts every arm from
+that initialisation instead of training one.
 
 ``control.arms`` runs some of the arms only, and ``control.compare_with`` takes the others' scores from a
 finished control run of the same initialisation (the same file's bytes), seed and ``steps``: label
@@ -67,10 +67,16 @@ def control(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     metrics["time/init_s"] = time.perf_counter() - start
 
     models = {"init": init} if cfg.control.evaluate_init else {}
+    times_path = checkpoints / "control_times.json"  # each arm's seconds when it was trained, kept for a rerun
+    times = json.loads(times_path.read_text()) if times_path.is_file() else {}
     for arm in arms:
         start = time.perf_counter()
-        models[arm] = _train_arm(cfg, run_dir, arm, init, steps, metrics)
-        metrics[f"time/{arm}_s"] = time.perf_counter() - start
+        models[arm], trained = _train_arm(cfg, run_dir, arm, init, steps, metrics)
+        if trained:
+            times[arm] = time.perf_counter() - start
+            dist.on_rank_zero(lambda: _write_json(times_path, times))
+        if arm in times:
+            metrics[f"time/{arm}_s"] = times[arm]
 
     evaluate_stages(cfg, models, run_dir, metrics)
     metrics.update(compared)
@@ -138,15 +144,16 @@ def gap_closed(metrics: dict) -> dict[str, float]:
     return out
 
 
-def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int, metrics: dict) -> Path:
-    """The arm's weights, trained for ``steps`` from the weights in ``init`` unless a finished file is there."""
+def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int, metrics: dict) -> tuple[Path, bool]:
+    """The arm's weights, trained for ``steps`` from the weights in ``init`` unless a finished file is there, and
+    whether they were trained now."""
     path = weights_path(run_dir / "checkpoints" / ("iter1.pt" if arm == "labels" else f"control_{arm}.pt"))
     round_metrics = run_dir / "pseudo" / "control_labels.json"  # the round's measures, kept for a rerun
     if path.is_file():
         log.info("control, %s: found %s, not retraining", arm, path)
         if arm == "labels" and round_metrics.is_file():
             metrics.update(json.loads(round_metrics.read_text()))
-        return path
+        return path, False
     lr = cfg.pseudo.lr
     L.seed_everything(cfg.seed, workers=True, verbose=False)  # every arm sees the same order of samples
     if arm == "labels":
@@ -159,7 +166,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int,
         measured = {k.replace("pseudo/iter1/", "labels/pseudo/"): v for k, v in trained.items() if "/" in k}
         metrics.update(measured)
         dist.on_rank_zero(lambda: _write_json(round_metrics, measured))
-        return path
+        return path, True
     arm_cfg = cfg.copy()
     with open_dict(arm_cfg):
         if arm == "truth":
@@ -174,7 +181,7 @@ def _train_arm(cfg: DictConfig, run_dir: Path, arm: str, init: Path, steps: int,
     )
     trainer.fit(module, datamodule=datamodule)
     save_weights(module.net, path, f"control_{arm}")
-    return path
+    return path, True
 
 
 def _write_json(path: Path, values: dict) -> None:
