@@ -6,7 +6,8 @@ Which labels a batch carries is the data's choice (``data.depth_source.train``: 
 Beside the labels, the unsupervised image-synthesis loss can go on training the pixels the labels leave
 out (``synthesis_where="unlabelled"``: at each level the pixels :func:`~mvsself.losses.pseudo.label_at` gives
 no label) or every pixel (``"all"``), weighted by ``synthesis_weight`` (0, the paper's: labels only). Without
-it nothing holds the unlabelled pixels to what the initialisation learnt there.
+it nothing holds the unlabelled pixels to what the initialisation learnt there; with it every depth moves, the
+labelled ones too, since the weights are shared (docs/results.md, "The unsupervised loss beside the labels").
 """
 
 from __future__ import annotations
