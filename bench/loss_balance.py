@@ -18,7 +18,7 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
-from mvsself.losses.pseudo import label_at
+from mvsself.losses.pseudo import unlabelled_pixels
 from mvsself.models import load_weights
 from mvsself.models.batch import forward_batch
 
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
         out = forward_batch(net, batch)
         label = batch["depth"]
         norms["labels"].append(gradient_norm(label_loss(out.depths, label, batch.get("depth_spread"))["total"], params))
-        pixels = [label_at(label.to(d.dtype), d.shape[-2:]) == 0 for d in out.depths]
+        pixels = unlabelled_pixels(label, out.depths)
         unlabelled_share.append(float(pixels[0].float().mean()))
         unlabelled = synthesis_loss(out, batch["extrinsics"], pixels)["total"]
         norms["synthesis, unlabelled"].append(gradient_norm(unlabelled, params))

@@ -35,6 +35,11 @@ def label_at(label: Tensor, size: tuple[int, int]) -> Tensor:
     return downsample_depth(label, size)
 
 
+def unlabelled_pixels(label: Tensor, depths: list[Tensor]) -> list[Tensor]:
+    """Per level of ``depths`` (``(B, H_l, W_l)``), the bool pixels :func:`label_at` gives no label."""
+    return [label_at(label.to(depth.dtype), depth.shape[-2:]) == 0 for depth in depths]
+
+
 class PseudoDepthLoss(nn.Module):
     """``kind="l1"`` (the paper's eq. 1), ``"smooth_l1"`` (the reference code's training loss,
     ``F.smooth_l1_loss`` with ``beta`` in scene units: quadratic below it, L1 above), or one of the
