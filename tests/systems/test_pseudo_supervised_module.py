@@ -95,3 +95,14 @@ def test_fully_labelled_views_leave_the_synthesis_term_nothing(tiny_synthetic):
 def test_bad_synthesis_settings_fail_naming_them(kwargs, match):
     with pytest.raises(ValueError, match=match):
         _module(**kwargs)
+
+
+def test_a_bad_synthesis_setting_in_the_config_stops_a_task_before_any_work():
+    from hydra import compose, initialize_config_module
+
+    from mvsself.tasks.inputs import check_inputs
+
+    with initialize_config_module("mvsself.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["paths.output_dir=/tmp/unused", "pseudo.synthesis.where=labelled"])
+    with pytest.raises(ValueError, match=r"pseudo.synthesis: synthesis_where must be one of .*got 'labelled'"):
+        check_inputs(cfg, pseudo_labels=True)

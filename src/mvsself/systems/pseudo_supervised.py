@@ -24,6 +24,14 @@ from mvsself.systems.base import MVSModule
 SYNTHESIS_WHERE = ("unlabelled", "all")
 
 
+def check_synthesis(weight: float, where: str) -> None:
+    """The synthesis term's settings (``synthesis_weight``, ``synthesis_where``) are ones the module takes."""
+    if not weight >= 0:
+        raise ValueError(f"synthesis_weight must be >= 0, got {weight}")
+    if where not in SYNTHESIS_WHERE:
+        raise ValueError(f"synthesis_where must be one of {SYNTHESIS_WHERE}, got {where!r}")
+
+
 class PseudoSupervisedMVSModule(MVSModule):
     """``loss``: a :class:`~mvsself.losses.pseudo.PseudoDepthLoss` (default: L1); ``synthesis``: a
     :class:`~mvsself.losses.SynthesisLoss` (or its node), built and used only when ``synthesis_weight > 0``."""
@@ -37,10 +45,7 @@ class PseudoSupervisedMVSModule(MVSModule):
         **kwargs: Any,
     ) -> None:
         """``args`` / ``kwargs``: :class:`~mvsself.systems.base.MVSModule`'s (``net``, ``loss``, ``optimizer``, ...)."""
-        if not synthesis_weight >= 0:
-            raise ValueError(f"synthesis_weight must be >= 0, got {synthesis_weight}")
-        if synthesis_where not in SYNTHESIS_WHERE:
-            raise ValueError(f"synthesis_where must be one of {SYNTHESIS_WHERE}, got {synthesis_where!r}")
+        check_synthesis(synthesis_weight, synthesis_where)
         if synthesis_weight > 0 and synthesis is None:
             raise ValueError(
                 f"synthesis_weight={synthesis_weight} needs a synthesis loss "

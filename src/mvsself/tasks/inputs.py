@@ -19,6 +19,7 @@ from mvsself.data.datamodules import SPLITS
 from mvsself.data.synthetic import SyntheticWriter
 from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import checked_state_dict
+from mvsself.systems.pseudo_supervised import check_synthesis
 from mvsself.tasks.building import build_datamodule
 
 log = logging.getLogger(__name__)
@@ -35,6 +36,7 @@ def check_inputs(
     if pseudo_labels:
         callback = hydra.utils.instantiate(cfg.pseudo.callback)  # the filter's, fusion's and surface's values
         check_label_loss(cfg, callback.labeler.labels.spread)
+        check_synthesis_term(cfg)
     if evaluation:
         hydra.utils.instantiate(cfg.eval.consistency)
     for path in checkpoints:
@@ -53,6 +55,16 @@ def check_label_loss(cfg: DictConfig, labels_have_spread: bool) -> None:
         )
     if labels_have_spread and kind not in SPREAD_KINDS:
         log.warning("the labels have a spread that pseudo.loss=%s does not use (those that do: %s)", kind, SPREAD_KINDS)
+
+
+def check_synthesis_term(cfg: DictConfig) -> None:
+    """The self-training's synthesis term (``pseudo.synthesis``) has values its module takes, before the
+    initialisation trains for minutes."""
+    node = cfg.system.pseudo_supervised
+    try:
+        check_synthesis(node.synthesis_weight, node.synthesis_where)
+    except ValueError as error:
+        raise ValueError(f"pseudo.synthesis: {error}") from None
 
 
 def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:
