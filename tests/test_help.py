@@ -28,9 +28,10 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
         for keep in (_is_hydra_group, lambda g: not _is_hydra_group(g)):  # Hydra's: seconds each
             assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
-    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "mesh_labels", "pseudo"]
-    assert groups["schema"] == [*schemas, "surface"]
+    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "label_shift", "mesh_labels"]
+    assert groups["schema"] == [*schemas, "pseudo", "surface"]
     assert groups["pseudo/labels"] == ["consistency", "mesh", "soft"]
+    assert groups["pseudo/shift"] == ["none", "photometric"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
 
 
@@ -64,8 +65,10 @@ def test_help_lists_user_groups_and_prints_the_overridden_config(tmp_path):
         "mygroup/sub: two",
         "viasearchpath: three",
         "experiment/ablation/filtering: off, on",
-        "schema: consistency, consistency_labels, fusion, generator, inference, mesh_labels, pseudo, surface",
+        "schema: consistency, consistency_labels, fusion, generator, inference, label_shift, mesh_labels, pseudo, "
+        "surface",
         "pseudo/labels: consistency, mesh, soft",
+        "pseudo/shift: none, photometric",
         "== Config ==",
         "    r_max: 3.0",
     ):

@@ -136,6 +136,34 @@ class ConsistencyLabelsParams:
     spread: bool = False
 
 
+@dataclass(frozen=True)
+class LabelShiftParams:
+    """A round's labels moved along each view's optical axis by the one depth shift per scene that the
+    photographs agree with best (see :mod:`mvsself.recon.shift`): the search runs over +-``max_shift``
+    depth intervals of the scene's cameras (the cam files' plane step) in ``2 * steps + 1`` shifts, each
+    scored by the zero-mean normalised cross-correlation of ``window`` x ``window`` patches between every
+    labelled pixel's reference image and its best ``n_src_views`` sources, on the ``image_set`` images
+    (``hr`` or ``train``) under the round's light."""
+
+    max_shift: float = 1.0
+    steps: int = 16
+    window: int = 5
+    n_src_views: int = 4
+    image_set: str = "hr"
+
+    def __post_init__(self) -> None:
+        if not self.max_shift > 0:
+            raise ValueError(f"max_shift must be positive (depth intervals), got {self.max_shift}")
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1 (shifts on each side of 0), got {self.steps}")
+        if self.window < 3 or self.window % 2 == 0:
+            raise ValueError(f"window must be an odd number of pixels >= 3, got {self.window}")
+        if self.n_src_views < 1:
+            raise ValueError(f"n_src_views must be >= 1, got {self.n_src_views}")
+        if self.image_set not in ("hr", "train"):
+            raise ValueError(f"image_set must be 'hr' or 'train', got {self.image_set!r}")
+
+
 @dataclass
 class GeneratorConfig:
     """Every size and knob of the synthetic data (scene units are DTU-like millimetres)."""

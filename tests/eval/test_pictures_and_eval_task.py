@@ -115,3 +115,14 @@ def test_eval_runs_on_the_gpu_when_the_trainer_does_and_scores_as_on_the_cpu(tin
     assert devices == ["cpu", "cuda"]
     for key in ("depth/abs_err", "test/depth/abs_err"):
         assert scores["gpu"][key] == pytest.approx(scores["cpu"][key], rel=1e-2), key
+
+
+def test_the_round_table_shows_the_labels_shift_only_where_a_round_was_shifted():
+    from mvsself.eval.report import _pseudo_table
+
+    round_1 = {"pseudo/iter1/coverage": 0.84, "pseudo/iter1/median_bias": -0.07, "pseudo/iter1/model_median_bias": -0.8}
+    plain = _pseudo_table(round_1, 1, (2.0,))
+    assert plain[-3] == "| round | coverage | label bias | model bias |" and plain[-1].endswith("| -0.070 | -0.800 |")
+    shifted = _pseudo_table({**round_1, "pseudo/iter1/shift_mean": 0.72}, 1, (2.0,))
+    assert shifted[-3].endswith("| label bias | model bias | labels' shift |")
+    assert shifted[-1].endswith("| -0.070 | -0.800 | 0.720 |")

@@ -233,3 +233,24 @@ def test_label_configs_compose_and_a_loss_that_needs_a_spread_needs_labels_with_
     else:
         with pytest.raises(ValueError, match=error):
             check_label_loss(cfg, labels.spread)
+
+
+def test_the_labels_shift_is_off_by_default_and_set_from_the_command_line():
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from mvsself.recon import PhotometricShift
+
+    from support import CONF
+
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        default = compose("config")
+        chosen = compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.max_shift=2"])
+        with pytest.raises(Exception, match="window"):
+            compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.window=five"])
+    assert default.pseudo.shift is None and instantiate(default.pseudo.callback.labeler).shift is None
+    labeler = instantiate(chosen.pseudo.callback.labeler)
+    assert labeler.shift == PhotometricShift(max_shift=2.0)
+    assert _labeler(shift=labeler.shift, per_round={"shift": {"steps": [8, 4]}}).for_round(2).shift.steps == 4
+    with pytest.raises(ValueError, match="no shift"):
+        _labeler(per_round={"shift": {"steps": [8]}})

@@ -8,7 +8,7 @@ import pytest
 
 from mvsself.io import read_pfm
 from mvsself.pseudo import Fusion, Inference, PseudoLabeler, RoundLayout, stages
-from mvsself.recon import ConsistencyFilter, PoissonSurface
+from mvsself.recon import ConsistencyFilter, PhotometricShift, PoissonSurface
 
 from support import OracleNet, tiny_datamodule
 
@@ -240,3 +240,60 @@ def test_averaged_and_unique_fusion_round_gives_exact_labels_and_resumes_to_the_
     manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "complete": False}))
     _labeler(surface=None, consistency=fusing).run(OracleNet(scene), dm, tmp_path / "r", progress=False)
     assert {p.name: p.read_bytes() for p in sorted((tmp_path / "r" / "filter" / scene.name).glob("*.pfm"))} == before
+
+
+def test_a_lean_shared_by_every_view_is_taken_out_of_the_labels(tiny_synthetic, tmp_path):
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    interval = scene.views[0].camera.depth_interval
+    leaning = OracleNet(scene, noise=-0.6 * interval)  # every view 0.6 depth intervals nearer the camera
+    consistency = ConsistencyFilter(r_max=3.0, n_min=1, n_neighbors=4)  # a shared lean passes the filter
+    as_made = _labeler(surface=None, consistency=consistency).run(leaning, dm, tmp_path / "m", progress=False)
+    assert as_made.metrics["median_bias"] == pytest.approx(-0.6 * interval, abs=0.02)
+    labeler = _labeler(surface=None, consistency=consistency, shift=PhotometricShift())
+    shifted = labeler.run(leaning, dm, tmp_path / "s", progress=False)
+    assert shifted.metrics["shift_mean"] == pytest.approx(0.6 * interval, abs=0.1 * interval)
+    assert abs(shifted.metrics["median_bias"]) < 0.1 * interval
+    assert shifted.metrics["coverage"] == as_made.metrics["coverage"]  # moved, none added or removed
+    chosen = json.loads((tmp_path / "s" / "labels" / scene.name / "shift.json").read_text())
+    assert chosen["shift"] == shifted.metrics["shift_mean"] and not chosen["at_edge"]
+    made = read_pfm(tmp_path / "m" / "labels" / scene.name / "00000002.pfm")
+    moved = read_pfm(tmp_path / "s" / "labels" / scene.name / "00000002.pfm")
+    np.testing.assert_allclose(moved[made > 0], made[made > 0] + np.float32(chosen["shift"]), rtol=0, atol=1e-4)
+    assert (moved[made == 0] == 0).all()
+    manifest = json.loads((tmp_path / "s" / "labels" / "manifest.json").read_text())
+    assert manifest["params"]["shift"]["max_shift"] == 1.0
+
+
+def test_a_round_killed_after_its_shift_was_chosen_keeps_that_shift(tiny_synthetic, tmp_path, monkeypatch):
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    net = OracleNet(scene, noise=-0.5 * scene.views[0].camera.depth_interval)
+    labeler = _labeler(surface=None, shift=PhotometricShift())
+    real_write = stages.write_pfm
+    written = []
+
+    def killed_at_the_third_label(path, array):
+        if "labels" in Path(path).parts:
+            if len(written) == 2:
+                raise KeyboardInterrupt("killed while writing labels")
+            written.append(path)
+        real_write(path, array)
+
+    monkeypatch.setattr(stages, "write_pfm", killed_at_the_third_label)
+    with pytest.raises(KeyboardInterrupt):
+        labeler.run(net, dm, tmp_path / "r", progress=False)
+    shift_file = tmp_path / "r" / "labels" / scene.name / "shift.json"
+    chosen = shift_file.read_text()
+    monkeypatch.setattr(stages, "write_pfm", real_write)
+    monkeypatch.setattr(PhotometricShift, "estimate", lambda *a, **k: pytest.fail("the shift was chosen again"))
+    resumed = labeler.run(net, dm, tmp_path / "r", progress=False)
+    assert shift_file.read_text() == chosen
+    fresh = _labeler(surface=None, shift=PhotometricShift()).run  # the same round, never stopped
+    monkeypatch.undo()
+    whole = fresh(net, dm, tmp_path / "whole", progress=False)
+    for v in sorted(scene.pairs):
+        np.testing.assert_array_equal(
+            read_pfm(resumed.labels_dir / scene.name / f"{v:08d}.pfm"),
+            read_pfm(whole.labels_dir / scene.name / f"{v:08d}.pfm"),
+        )

@@ -28,6 +28,7 @@ from mvsself.params import (
     Fusion,
     GeneratorConfig,
     Inference,
+    LabelShiftParams,
     MeshLabelsParams,
     PoissonParams,
 )
@@ -74,6 +75,7 @@ MeshLabelsSchema = schema_of(MeshLabelsParams, "mvsself.pseudo.MeshLabels", "Mes
 ConsistencyLabelsSchema = schema_of(
     ConsistencyLabelsParams, "mvsself.pseudo.ConsistencyLabels", "ConsistencyLabelsSchema"
 )
+LabelShiftSchema = schema_of(LabelShiftParams, "mvsself.recon.PhotometricShift", "LabelShiftSchema")
 
 
 @dataclass
@@ -88,6 +90,7 @@ class LabelerSchema:
     surface: SurfaceSchema | None = MISSING
     labels: Any = MISSING  # a MeshLabelsSchema or ConsistencyLabelsSchema node (conf/pseudo/labels)
     per_round: dict[str, Any] = MISSING
+    shift: LabelShiftSchema | None = MISSING  # null: the labels as made (conf/pseudo/shift)
 
 
 @dataclass
@@ -129,6 +132,7 @@ class PseudoSchema:
     consistency: ConsistencySchema = MISSING
     labels: Any = MISSING  # its schema comes with its file in conf/pseudo/labels
     per_round: dict[str, Any] = MISSING
+    shift: LabelShiftSchema | None = MISSING  # its file in conf/pseudo/shift
     callback: RoundsCallbackSchema = MISSING
 
 
@@ -140,6 +144,7 @@ SCHEMAS = {
     "generator": GeneratorSchema,
     "mesh_labels": MeshLabelsSchema,
     "consistency_labels": ConsistencyLabelsSchema,
+    "label_shift": LabelShiftSchema,
     "pseudo": PseudoSchema,
 }
 

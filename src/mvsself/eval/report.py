@@ -70,26 +70,29 @@ def _gt_free_table(metrics: dict, stages: Sequence[str]) -> list[str]:
 def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> list[str]:
     """One row per pseudo-label round; nothing for a run that made no round (``task=eval``)."""
     rows = []
+    shifted = any(f"pseudo/iter{k}/shift_mean" in metrics for k in range(1, rounds + 1))  # pseudo/shift=photometric
     for k in range(1, rounds + 1):
         m = {key[len(f"pseudo/iter{k}/") :]: v for key, v in metrics.items() if key.startswith(f"pseudo/iter{k}/")}
         points = m.get("points")
         row = [str(k), _fmt(m.get("kept_fraction"), True), f"{int(points):,}" if points is not None else "–"]
         row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err")), _fmt(m.get("model_abs_err"))]
         row += [_fmt(m.get("median_bias")), _fmt(m.get("model_median_bias"))]
+        row += [_fmt(m.get("shift_mean"))] if shifted else []
         row += [_fmt(m.get(threshold_name(t)), True) for t in thresholds]
         row += [_fmt(m.get(f"model_{threshold_name(t)}"), True) for t in thresholds[:1]]
         rows.append(row)
     if not any(cell != "–" for row in rows for cell in row[1:]):
         return []
     header = ["round", "kept by filter", "fused points", "coverage", "label abs err", "model abs err"]
-    header += ["label bias", "model bias"]
+    header += ["label bias", "model bias"] + (["labels' shift"] if shifted else [])
     header += [f"within {t:g}" for t in thresholds] + [f"model within {t:g}" for t in thresholds[:1]]
     intro = (
         "Coverage of the training views and error against ground truth (never used for training); the model "
         "columns are the depths the round's labels were made from, on the same labelled pixels at the label "
         "size (block means of the high-resolution depths): self-training can only help where the labels beat "
         "them. Bias: the median of depth - truth (below 0, nearer the camera); a bias the labels share with the "
-        "model passes every consistency test."
+        "model passes every consistency test; the labels' shift (`pseudo/shift=photometric`) is what was added to "
+        "every label of a scan to take such a bias out, chosen by the photographs (mean over the scans)."
     )
     return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
 

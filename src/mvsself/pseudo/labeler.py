@@ -42,6 +42,7 @@ from mvsself.pseudo.stages import (
 )
 from mvsself.pseudo.strategies import LabelStrategy, MeshLabels, RoundParts
 from mvsself.recon.filter import ConsistencyFilter
+from mvsself.recon.shift import PhotometricShift
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
 
@@ -69,7 +70,7 @@ def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int
 
 
 # the parts of a labeler whose fields ``per_round`` may set round by round
-PARTS = ("inference", "consistency", "fusion", "surface", "labels")
+PARTS = ("inference", "consistency", "fusion", "surface", "labels", "shift")
 
 
 class PseudoLabeler:
@@ -91,14 +92,16 @@ class PseudoLabeler:
         label_thresholds: Sequence[float] = (2.0, 4.0, 8.0),
         labels: LabelStrategy | None = None,
         per_round: Mapping[str, Mapping[str, Sequence]] | None = None,
+        shift: PhotometricShift | None = None,
     ) -> None:
-        self.inference, self.fusion, self.surface = inference, fusion, surface
+        self.inference, self.fusion, self.surface, self.shift = inference, fusion, surface, shift
         self.labels = MeshLabels() if labels is None else labels
         self.consistency: DepthFilter = KeepAll() if consistency is None else consistency
         self.label_thresholds = tuple(label_thresholds)
         self.per_round = {part: {k: list(v) for k, v in fields.items()} for part, fields in (per_round or {}).items()}
         self._parts = {"inference": inference, "consistency": consistency, "fusion": fusion, "surface": surface}
         self._parts["labels"] = self.labels
+        self._parts["shift"] = shift
         for part, fields in self.per_round.items():
             if part not in PARTS:
                 raise ValueError(f"per_round sets the fields of {PARTS}, got {part!r}")
@@ -178,6 +181,8 @@ class PseudoLabeler:
             datamodule.training_size(),
             previous_labels,
             self.label_thresholds,
+            self.shift,
+            device,
         )
         return [infer, filtered, *self.labels.stages(parts)]
 
@@ -188,7 +193,7 @@ class PseudoLabeler:
             metrics["points"] = summaries["fuse"]["points"]
         quality = ("coverage", "abs_err", "median_bias", *(threshold_name(t) for t in self.label_thresholds))
         quality += tuple(f"model_{name}" for name in quality[1:])
-        quality += ("spread_median",)
+        quality += ("spread_median", "shift_mean")
         metrics.update({k: summaries["render"][k] for k in quality if k in summaries["render"]})
         return metrics
 

@@ -9,6 +9,8 @@ One folder per stage under the round's folder, per scene ``S``::
     surface/S.ply                                      triangle mesh (absent when the scene was skipped)
     labels/S/{view:08d}.pfm                            pseudo labels at training resolution (0 = no label)
     labels/S/{view:08d}_spread.pfm                     their spread (labels with a spread only)
+    labels/S/shift.json                                the shift added to the scene's labels and its cost curve
+                                                       (with ``pseudo.shift`` only)
 
 and ``manifest.json`` in each stage's folder (:class:`~mvsself.pseudo.manifest.StageDir`). The
 labels folder is what the data reads as its ``pseudo_dir`` (:func:`~mvsself.data.dataset.pseudo_label_path`).
@@ -76,3 +78,6 @@ class RoundLayout:
 
     def label_spread(self, scene: str, view: int) -> Path:
         return pseudo_spread_path(self.labels_dir, scene, view)
+
+    def label_shift(self, scene: str) -> Path:
+        return self.labels_dir / scene / "shift.json"

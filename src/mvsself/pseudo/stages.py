@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import json
 import logging
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path
-from mvsself.data.transforms import resize_depth, resize_image, resize_spread
+from mvsself.data.transforms import resize_camera, resize_depth, resize_image, resize_spread
 from mvsself.eval.label_metrics import LabelledView, label_quality
 from mvsself.io import (
     atomic_write,
@@ -43,6 +44,7 @@ from mvsself.recon.filter import DepthMaps, FusedView, Pairs
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
 from mvsself.recon.render import RaycastScene
+from mvsself.recon.shift import PhotometricShift
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 from mvsself.types import Camera, Scene
 
@@ -334,8 +336,13 @@ class LabelStage(Stage[Scene, None]):
     thresholds: tuple[float, ...]  # of the label quality
     spread: bool = False
     unchecked_spread: float | None = None
+    shift: PhotometricShift | None = None  # each scene's labels moved by the shift its photographs prefer
+    light: int | None = None  # the images the shift is chosen on (the round's light)
+    device: torch.device | str = "cpu"
 
     def __post_init__(self) -> None:
+        if self.shift is not None and self.light is None:
+            raise ValueError("labels with a photometric shift need the round's light (LabelStage(light=...))")
         if self.spread and not self.filter.spread:
             raise ValueError("labels with a spread need the filter stage to write spreads (FilterStage(spread=True))")
         if self.spread and self.mlf and self.unchecked_spread is None:
@@ -351,7 +358,8 @@ class LabelStage(Stage[Scene, None]):
 
     def params(self) -> dict:
         spread = {"spread": True, "unchecked_spread": self.unchecked_spread} if self.spread else {}
-        return {"mlf": self.mlf, "training_size": self.training_size, **spread}
+        shift = {"shift": {**asdict(self.shift), "light": self.light}} if self.shift is not None else {}
+        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift}
 
     def inputs(self) -> dict:
         return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
@@ -360,7 +368,8 @@ class LabelStage(Stage[Scene, None]):
         return self.scenes
 
     def outputs(self, scene: Scene) -> list[Path]:
-        return [path for v in sorted(scene.pairs) for path in self._files(scene.name, v)]
+        shift = [self.layout.label_shift(scene.name)] if self.shift is not None else []
+        return shift + [path for v in sorted(scene.pairs) for path in self._files(scene.name, v)]
 
     def _files(self, scene: str, view: int) -> list[Path]:
         """One view's files, the label last: its presence marks the view done."""
@@ -374,22 +383,60 @@ class LabelStage(Stage[Scene, None]):
     def run_item(self, scene: Scene) -> None:
         source = self.source(scene)
         raycaster = RaycastScene([read_mesh(self.layout.mesh(scene.name))]) if source is LabelSource.MESH else None
-        for v in sorted(scene.pairs):
-            if not unwritten(self._files(scene.name, v)):
-                continue
-            camera = self.cameras[scene.name][v]
-            width, height = camera.image_size
-            if source is LabelSource.PREVIOUS:
-                self._keep_previous(scene.name, v, (height, width))
-                continue
-            if source is LabelSource.MESH:
-                depth_range = (camera.depth_min, camera.depth_max())
-                label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
-            else:
-                label = resize_depth(read_pfm(self.layout.filtered(scene.name, v)), (width, height))
+        todo = [v for v in sorted(scene.pairs) if unwritten(self._files(scene.name, v))]
+        if source is LabelSource.PREVIOUS:  # kept as they are: shifted (or not) in their own round
+            for v in todo:
+                camera = self.cameras[scene.name][v]
+                self._keep_previous(scene.name, v, camera.image_size[::-1])
+            return
+        # the shift needs every view's label, so with a shift all are made before any is written
+        made = sorted(scene.pairs) if self.shift is not None else todo
+        labels = {v: self._made(scene.name, v, source, raycaster) for v in made}
+        delta = self._scene_shift(scene, labels) if self.shift is not None else 0.0
+        for v in todo:
+            label = labels[v]
             if self.spread:
                 write_pfm(self.layout.label_spread(scene.name, v), self._spread(scene.name, v, label))
-            write_pfm(self.layout.label(scene.name, v), label.astype(np.float32))
+            shifted = np.where(label > 0, label + np.float32(delta), 0) if delta else label
+            write_pfm(self.layout.label(scene.name, v), shifted.astype(np.float32))
+
+    def _made(self, scene: str, view: int, source: LabelSource, raycaster: RaycastScene | None) -> np.ndarray:
+        """View ``view``'s label before any shift: the mesh ray-cast, or the filtered depths resampled."""
+        camera = self.cameras[scene][view]
+        width, height = camera.image_size
+        if source is LabelSource.MESH:
+            depth_range = (camera.depth_min, camera.depth_max())
+            return raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
+        return resize_depth(read_pfm(self.layout.filtered(scene, view)), (width, height))
+
+    def _scene_shift(self, scene: Scene, labels: dict[int, np.ndarray]) -> float:
+        """The scene's shift: read back when a stopped run chose it already, else chosen and written first."""
+        path = self.layout.label_shift(scene.name)
+        if path.is_file():
+            return float(json.loads(path.read_text())["shift"])
+        images, cameras = {}, {}
+        for v in labels:
+            view = scene.views[v]
+            files = view.hr_images if self.shift.image_set == "hr" else view.images
+            if self.light not in files:
+                raise FileNotFoundError(
+                    f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} "
+                    f"for pseudo.shift (its images: {sorted(files)}); set pseudo.shift.image_set=train or shift: null"
+                )
+            images[v] = read_image(files[self.light])
+            cameras[v] = resize_camera(view.camera, (images[v].shape[1], images[v].shape[0]), source=files[self.light])
+        interval = float(np.median([self.cameras[scene.name][v].depth_interval for v in labels]))
+        estimate = self.shift.estimate(labels, images, cameras, scene.pairs, interval, self.device)
+        if estimate.at_edge:
+            log.warning(
+                "%s: the labels' photometric cost is lowest at the end of the search (shift %+.3f); "
+                "widen pseudo.shift.max_shift",
+                scene.name,
+                estimate.shift,
+            )
+        with atomic_write(path, "w") as f:
+            json.dump(estimate.as_dict(), f, indent=1)
+        return estimate.shift
 
     def _spread(self, scene: str, view: int, label: np.ndarray) -> np.ndarray:
         """The spread of ``label`` (training size), from the view's filtered depths and their spreads."""
@@ -433,6 +480,14 @@ class LabelStage(Stage[Scene, None]):
         ]
         sources = {s.name: self.source(s).value for s in self.scenes}
         summary = {"sources": sources, **label_quality(views, self.thresholds)}
+        if self.shift is not None:
+            chosen = {
+                s.name: json.loads(self.layout.label_shift(s.name).read_text())["shift"]
+                for s in self.scenes
+                if self.layout.label_shift(s.name).is_file()
+            }
+            summary["shifts"] = chosen
+            summary["shift_mean"] = float(np.mean(list(chosen.values()))) if chosen else 0.0
         if self.spread:
             spreads = [
                 read_pfm(self.layout.label_spread(s.name, v))[read_pfm(self.layout.label(s.name, v)) > 0]

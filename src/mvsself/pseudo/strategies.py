@@ -15,10 +15,13 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from mvsself.params import ConsistencyLabelsParams, Fusion, MeshLabelsParams
 from mvsself.pseudo.layout import RoundLayout
 from mvsself.pseudo.runner import Stage
 from mvsself.pseudo.stages import FilterStage, FuseStage, LabelStage, SurfaceStage
+from mvsself.recon.shift import PhotometricShift
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
 
@@ -39,6 +42,8 @@ class RoundParts:
     training_size: tuple[int, int] | None
     previous_labels: Path | None
     thresholds: tuple[float, ...]  # of the label quality
+    shift: PhotometricShift | None = None  # the labels' per-scene shift (None: as made)
+    device: torch.device | str = "cpu"
 
 
 class LabelStrategy(ABC):
@@ -60,6 +65,7 @@ class LabelStrategy(ABC):
             upstream,
             parts.thresholds,
             **spread,
+            **({"shift": parts.shift, "light": parts.light, "device": parts.device} if parts.shift else {}),
         )
 
 

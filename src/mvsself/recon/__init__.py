@@ -2,6 +2,7 @@
 
 from mvsself.recon.filter import ConsistencyFilter
 from mvsself.recon.registration import CropVolume, IcpResult, icp_point_to_point, similarity_transform, voxel_downsample
+from mvsself.recon.shift import PhotometricShift, ShiftEstimate
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 
 __all__ = [
@@ -9,7 +10,9 @@ __all__ = [
     "CropVolume",
     "EmptyCloudError",
     "IcpResult",
+    "PhotometricShift",
     "PoissonSurface",
+    "ShiftEstimate",
     "icp_point_to_point",
     "similarity_transform",
     "voxel_downsample",

@@ -7,6 +7,9 @@ defaults:
   # How the filtered depths become labels: mesh (the paper's), consistency (no mesh) or soft (with a spread),
   # conf/pseudo/labels/. Compare them: python run.py -m pseudo/labels=mesh,consistency,soft
   - labels: mesh
+  # Whether each scene's labels are moved by the depth shift its photographs prefer (conf/pseudo/shift/):
+  # none (the paper's) or photometric. python run.py pseudo/shift=photometric
+  - shift: none
 
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 # Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
@@ -63,6 +66,7 @@ callback:
     label_thresholds: ${depth_thresholds}
     labels: ${pseudo.labels}
     per_round: ${pseudo.per_round}
+    shift: ${pseudo.shift}
     # HRR: the high-resolution images with more levels (n_levels null = training levels +
     # log2 of the size ratio). LRI ablation: image_set=train.
     inference:

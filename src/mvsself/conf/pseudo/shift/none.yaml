@@ -1,0 +1,3 @@
+# @package pseudo
+# The labels as the round made them (the paper's).
+shift: null

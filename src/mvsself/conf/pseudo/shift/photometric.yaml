@@ -1,0 +1,20 @@
+# @package pseudo
+# Each scene's labels moved along the cameras' optical axes by the one shift its photographs agree with best
+# (recon/shift.py): a lean that every view shares passes the consistency filter, not the photographs. Each
+# value below is in the data's own units (the cam files' depth interval, pixels), so it holds for DTU, Tanks
+# and Temples and the synthetic data alike. Keys and types: conf/schema.py::LabelShiftSchema.
+defaults:
+  - /schema/label_shift@shift
+  - _self_
+
+shift:
+  # the search, +-max_shift depth intervals (DTU: 2.65 mm, the synthetic data: about 3.3) in 2 * steps + 1 shifts;
+  # the labels of the 450-step initialisations of seeds 1-3 needed -0.9 to +0.8 mm
+  max_shift: 1.0
+  steps: 16
+  # ZNCC patches (pixels of image_set's images) between each labelled pixel and its best n_src_views sources
+  window: 5
+  n_src_views: 4
+  # the high-resolution images where the data has them: at the training size the truth itself came out up to
+  # 0.5 mm off on the synthetic data, at the HRR size within 0.1 mm
+  image_set: hr
