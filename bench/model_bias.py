@@ -85,7 +85,7 @@ class Tally:
         return {name: stats(np.concatenate(parts)) for name, parts in self.errors.items()}
 
 
-def measure(net, dataset, args, bn: str) -> dict[str, dict[str, float]]:
+def measure(net, dataset, args, bn: str, labels: Path | None = None) -> dict[str, dict[str, float]]:
     tally = Tally()
     net.inference_batch_norm = bn
     with inference_mode(net, "off"):
@@ -106,10 +106,10 @@ def measure(net, dataset, args, bn: str) -> dict[str, dict[str, float]]:
                 keep_volumes=True,
             )
             tally.add("final", out.depth, truth, truth > 0)
-            if args.labels is not None:
+            if labels is not None:
                 key = dataset.keys[i]
                 label = torch.from_numpy(
-                    read_pfm(pseudo_label_path(args.labels, dataset.scenes[key.scene].name, key.ref_view))
+                    read_pfm(pseudo_label_path(labels, dataset.scenes[key.scene].name, key.ref_view))
                 )[None]
                 tally.add("final vs labels", out.depth, label, (truth > 0) & (label > 0))
                 tally.add("final where labelled", out.depth, truth, (truth > 0) & (label > 0))
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
         dataset = datamodule.dataset(split, n_src_views=2, image_set="train", depth_source="gt", lights=lights)
         for bn in args.bn.split(","):
             name = f"{split}, batch norm {bn}, lights {args.lights}" + (", range centred" if args.centre_range else "")
-            results[name] = measure(net, dataset, args, bn)
+            results[name] = measure(net, dataset, args, bn, args.labels if split == "train" else None)
             print(f"{args.ckpt} on {name}")
             for what, s in results[name].items():
                 print(f"  {what:<48} {describe(s)}")

@@ -42,16 +42,18 @@ def test_cloud_pictures_keep_the_nearest_point_of_each_pixel_whatever_the_chunk(
     assert (red[:, 0] == 0).all() and (red[0] == 0).all() and (red[:, 5] == 0).all()
 
 
-def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_synthetic, tmp_path):
+def _eval_config(tiny_synthetic, tmp_path, *overrides):
     root, generator = tiny_synthetic
     torch.manual_seed(0)
     ckpt = tmp_path / "net.ckpt"
     torch.save({"state_dict": CVPMVSNet(n_planes=16).state_dict()}, ckpt)
     with initialize_config_dir(str(CONF), version_base="1.3"):
-        cfg = compose(
-            "config",
-            ["task=eval", f"ckpt={ckpt}", f"data.root={root}", *generator_overrides(generator), "model.n_planes=16"],
-        )
+        data = [f"data.root={root}", *generator_overrides(generator)]
+        return compose("config", ["task=eval", f"ckpt={ckpt}", *data, "model.n_planes=16", *overrides])
+
+
+def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_synthetic, tmp_path):
+    cfg = _eval_config(tiny_synthetic, tmp_path)
     run_dir = tmp_path / "run"
     metrics = run_task(cfg, run_dir)
     saved = json.loads((run_dir / "metrics.json").read_text())
@@ -68,6 +70,18 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     assert "| eval |" in report and "## Without ground truth" in report and "scan2_cloud_00000000.png" in report
     assert "## Depth maps" in report and "(eval/maps/scan2/00000000_depth.png)" in report
     assert "Pseudo labels per round" not in report  # no round was made: no empty table
+
+
+def test_eval_shift_moves_every_test_depth_by_the_scans_one_shift(tiny_synthetic, tmp_path):
+    plain = run_task(_eval_config(tiny_synthetic, tmp_path), tmp_path / "plain")
+    shifted = run_task(_eval_config(tiny_synthetic, tmp_path, "eval.shift=true"), tmp_path / "shifted")
+    delta = shifted["test/scan2/gt_free/shift"]
+    assert "test/scan2/gt_free/shift" not in plain and delta != 0 and shifted["gt_free/shift"] == delta
+    for v in range(2):
+        before = read_pfm(tmp_path / "plain" / "eval" / "maps" / "scan2" / f"{v:08d}_depth.pfm")
+        after = read_pfm(tmp_path / "shifted" / "eval" / "maps" / "scan2" / f"{v:08d}_depth.pfm")
+        np.testing.assert_allclose(after[before > 0], before[before > 0] + np.float32(delta), rtol=0, atol=1e-3)
+    assert shifted["depth/abs_err"] == plain["depth/abs_err"]  # the held-out views are the network's own
 
 
 def test_eval_needs_a_checkpoint(tmp_path):
@@ -126,3 +140,16 @@ def test_the_round_table_shows_the_labels_shift_only_where_a_round_was_shifted()
     shifted = _pseudo_table({**round_1, "pseudo/iter1/shift_mean": 0.72}, 1, (2.0,))
     assert shifted[-3].endswith("| label bias | model bias | labels' shift |")
     assert shifted[-1].endswith("| -0.070 | -0.800 | 0.720 |")
+
+
+def test_a_stage_without_pictures_here_gets_no_empty_heading(tmp_path):
+    from mvsself.eval.report import _pictures
+    from mvsself.io import write_image
+
+    (tmp_path / "eval" / "labels").mkdir(parents=True)
+    write_image(tmp_path / "eval" / "labels" / "scan5_cloud_00000000.png", np.zeros((4, 8, 3), np.float32))
+    folders = {"labels": tmp_path / "eval" / "labels", "unsup": tmp_path / "eval" / "unsup"}  # unsup: compared
+    lines = _pictures(tmp_path, folders)
+    assert "**labels**" in lines and "**unsup**" not in lines
+    assert "![labels scan5_cloud_00000000](eval/labels/scan5_cloud_00000000.png)" in lines
+    assert _pictures(tmp_path, {"unsup": folders["unsup"]}) == []

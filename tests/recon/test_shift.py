@@ -104,3 +104,25 @@ def test_no_labels_give_no_shift():
 def test_bad_parameters_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         LabelShiftParams(**{field: value})
+
+
+def test_test_time_views_are_moved_by_the_shift_their_photographs_prefer():
+    from mvsself.eval.fusion import ViewPrediction, shifted_views
+
+    depths, images, cameras = _scene()
+    views = {
+        v: ViewPrediction(
+            np.where(depths[v] > 0, depths[v] - 0.7 * INTERVAL, 0),
+            np.ones_like(depths[v]),
+            cameras[v].K,
+            cameras[v].cam_T_world,
+            images[v],
+            depths[v],
+        )
+        for v in CENTRES
+    }
+    moved, estimate = shifted_views(views, PAIRS, INTERVAL, PhotometricShift())
+    assert estimate.shift == pytest.approx(0.7 * INTERVAL, abs=0.03 * INTERVAL)
+    for v, view in moved.items():
+        np.testing.assert_allclose(view.depth, views[v].depth + np.float32(estimate.shift), rtol=0, atol=1e-4)
+        assert view.image is views[v].image and view.depth.dtype == np.float32

@@ -8,7 +8,7 @@ matches averaged, each pixel used once): ``eval.consistency`` in ``conf/eval/def
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -18,6 +18,8 @@ from mvsself.io.ply import PointCloud
 from mvsself.models.batch import predict_views
 from mvsself.recon.filter import ConsistencyFilter, FusedView
 from mvsself.recon.fuse import view_points
+from mvsself.recon.shift import PhotometricShift, ShiftEstimate
+from mvsself.types import Camera
 
 
 @dataclass
@@ -89,3 +91,24 @@ def fuse_predictions(
         return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8)), fused
     cloud = PointCloud(np.concatenate([f.points for f in points]), np.concatenate([f.colors for f in points]))
     return cloud, fused
+
+
+def shifted_views(
+    views: dict[int, ViewPrediction],
+    pairs: dict[int, list[tuple[int, float]]],
+    interval: float,
+    shift: PhotometricShift,
+    device: torch.device | str = "cpu",
+) -> tuple[dict[int, ViewPrediction], ShiftEstimate]:
+    """Every view's depth moved by the one shift its scene's photographs agree with best (``shift``, searched
+    over its depth ``interval``; the predictions' own images, whatever ``shift.image_set``), and the estimate."""
+    cameras = {v: Camera(view.K, view.cam_T_world, 0.0, interval) for v, view in views.items()}
+    depths = {v: view.depth for v, view in views.items()}
+    images = {v: view.image for v, view in views.items()}
+    estimate = shift.estimate(depths, images, cameras, pairs, interval, device)
+    delta = np.float32(estimate.shift)
+    moved = {
+        v: replace(view, depth=np.where(view.depth > 0, view.depth + delta, 0).astype(np.float32))
+        for v, view in views.items()
+    }
+    return moved, estimate

@@ -118,8 +118,11 @@ def _overview(eval_dirs: dict[str, Path], path: Path) -> bool:
 def _pictures(run_dir: Path, eval_dirs: dict[str, Path]) -> list[str]:
     """Each stage's fused-cloud pictures and the depth maps of the same views (written by the
     evaluation), linked relative to the report."""
-    rows = [(s, folder, sorted(folder.glob("*_cloud_*.png"))) for s, folder in eval_dirs.items()]
-    if not any(pictures for _, _, pictures in rows):
+    # a stage evaluated elsewhere (a control arm taken from another run) has no pictures here: no heading
+    rows = [
+        (s, folder, pictures) for s, folder in eval_dirs.items() if (pictures := sorted(folder.glob("*_cloud_*.png")))
+    ]
+    if not rows:
         return []
     clouds = ["", "## Fused clouds", "", "Each test scan's fused cloud seen from a test camera, per stage.", ""]
     depths = []

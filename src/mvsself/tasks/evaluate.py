@@ -16,7 +16,7 @@ from mvsself import dist
 from mvsself.data import MVSDataModule, MVSDataset
 from mvsself.eval.depth_metrics import DepthMetrics, merged_depth_errors
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
-from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths
+from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths, shifted_views
 from mvsself.eval.gt_free import (
     consistent_fractions,
     mask_agreement,
@@ -172,11 +172,19 @@ def _predict_and_evaluate_scan(
         net, dataset, n_levels, autocast, progress=dist.rank() == 0, desc=desc, indices=mine, num_workers=workers
     )
     views = predictions.get(scene.name, {})
+    device = next(net.parameters()).device
+    measured = {}
+    if cfg.eval.get("shift") and views:
+        interval = float(np.median([scene.views[v].camera.depth_interval for v in views]))
+        views, estimate = shifted_views(
+            views, scene.pairs, interval, hydra.utils.instantiate(cfg.eval.shift_search), device
+        )
+        measured["shift"] = estimate.shift
+        log.info("%s: %s's depths shifted by %+.3f along the rays (eval.shift)", scene.name, name, estimate.shift)
     for view in views.values():
         if view.gt_depth is not None:
             depth_metric.update(torch.from_numpy(view.depth)[None], torch.from_numpy(view.gt_depth)[None])
-    device = next(net.parameters()).device
-    return _evaluate_scan(cfg, scene, views, out_dir, name, gt_cache, device)
+    return _evaluate_scan(cfg, scene, views, out_dir, name, gt_cache, device, measured)
 
 
 @dataclass(frozen=True)
@@ -224,15 +232,19 @@ def _evaluate_scan(
     name: str,
     gt_cache: dict[str, DTUGroundTruth],
     device: torch.device | str = "cpu",
+    measured: dict[str, float] | None = None,
 ) -> ScanResult:
-    """One test scan's maps, fused cloud and pictures written; its GT-free measures and its scores against
-    the ground truth it has (:func:`cloud_scorer`). Fusion and the GT-free measures run on ``device``."""
+    """One test scan's maps, fused cloud and pictures written; its GT-free measures (with ``measured``, those
+    taken before, e.g. the test-time shift) and its scores against the ground truth it has
+    (:func:`cloud_scorer`). Fusion and the GT-free measures run on ``device``."""
     write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
     cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.consistency), device)
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
     masks = scene_masks(scene, views)
-    measures = gt_free_measures(cloud, fused, views, scene.pairs, masks, cfg.eval.photo_sources, device)
+    measures = (measured or {}) | gt_free_measures(
+        cloud, fused, views, scene.pairs, masks, cfg.eval.photo_sources, device
+    )
     scorer = cloud_scorer(scene.eval_gt)
     if scorer is None:
         return ScanResult(scene.name, measures)

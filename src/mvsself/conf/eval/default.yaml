@@ -3,6 +3,7 @@
 # DTU-style ground truth (the built-in synthetic data does).
 defaults:
   - /schema/consistency@consistency   # its keys and types: conf/schema.py
+  - /schema/label_shift@shift_search
   - _self_
 
 # Levels at test time (null = training levels + log2 of test size / training size).
@@ -29,6 +30,16 @@ consistency:
   disparity_max: null
   average: true
   unique: false
+# Before fusion, move each test scan's depths along the rays by the one shift its photographs agree with best
+# (recon/shift.py, the labels' shift of pseudo/shift=photometric, here on the test views' own images; its
+# image_set is not used): a lean the whole scan shares passes the consistency filter above, not the photographs.
+# The depth metrics and maps are of the shifted depths; each scan's shift is test/<scan>/gt_free/shift.
+shift: false
+shift_search:
+  max_shift: 1.0
+  steps: 16
+  window: 5
+  n_src_views: 4
 # DTU protocol: f-score thresholds (scene units; the paper reports 0.5 mm), point reduction, cap.
 pcd_thresholds: [0.5, 2.0]
 reduce_spacing: 0.2
