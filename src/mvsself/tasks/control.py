@@ -111,8 +111,10 @@ def _compared_arms(cfg: DictConfig, init: Path, arms: list[str]) -> dict[str, fl
         raise ValueError(
             f"control.compare_with: {other} started from {other_init}, not the same weights as this run's {init}"
         )
-    for key, mine in (("seed", cfg.seed), ("control.steps", cfg.control.steps)):
-        theirs = OmegaConf.select(other_cfg, key)
+    # what the scores depend on besides the weights: the arms' length and order, and the test-time fusion
+    # (a run from before eval.shift existed fused without it)
+    for key, default in (("seed", None), ("control.steps", None), ("eval.consistency", None), ("eval.shift", False)):
+        mine, theirs = (_plain(OmegaConf.select(c, key, default=default)) for c in (cfg, other_cfg))
         if theirs != mine:
             raise ValueError(f"control.compare_with: {files['config.yaml']} has {key}={theirs}, this run {mine}")
     taken = [arm for arm in ARMS if arm not in arms]
@@ -123,6 +125,10 @@ def _compared_arms(cfg: DictConfig, init: Path, arms: list[str]) -> dict[str, fl
         raise ValueError(f"control.compare_with: {files['metrics.json']} has no scores of the arm(s) {missing}")
     log.info("control: arms %s from %s", taken, other)
     return found
+
+
+def _plain(value):
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
 def _digest(path: Path) -> str:
