@@ -1,16 +1,17 @@
 """How sharply the unsupervised loss and the labels' photometric shift see a depth offset that every view shares.
 
 On the ground truth of a run's training views (the test light), moved by one shared shift ``delta`` (scene
-units) over ``--range``: the unsupervised loss of the run's config (``conf/loss``, depth warping of the
-training-size images by the truth + ``delta``, the training's ``n_src_views``) and the cost the labels' shift
-minimises (``recon/shift.py``: 1 - ZNCC on the ``--image-set`` images, ``pseudo/shift=photometric``'s
-defaults). Per scene it prints where each curve is lowest (between grid points by a parabola) and how much it
+units) over ``--range``: the unsupervised loss of the run's config (``conf/loss``, depth warping by the truth +
+``delta`` of the ``--loss-image-set`` images, by default the training's, with the training's ``n_src_views``)
+and the cost the labels' shift minimises (``recon/shift.py``: 1 - ZNCC on the ``--image-set`` images,
+``pseudo/shift=photometric``'s defaults). Per scene it prints where each curve is lowest (between grid points by a parabola) and how much it
 rises at ``delta = +-1`` and ``+-3`` units against its value at 0 (a percentage of it). A loss that rises by
 a fraction of a percent over a millimetre cannot hold a network to the surface along the rays; a minimum away
 from 0 is the offset the criterion itself prefers.
 
     python bench/shift_sensitivity.py RUN                 # RUN: a run folder (its config.yaml)
     python bench/shift_sensitivity.py RUN --every 3 --threads 1
+    python bench/shift_sensitivity.py RUN --every 3 --threads 1 --loss-image-set hr   # the loss at the HRR size
 """
 
 from __future__ import annotations
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--step", type=float, default=0.25, help="the grid step, scene units")
     parser.add_argument("--every", type=int, default=1, help="every n-th training view")
     parser.add_argument("--image-set", default="hr", choices=("hr", "train"), help="the ZNCC's images")
+    parser.add_argument("--loss-image-set", default="train", choices=("hr", "train"), help="the loss's images")
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args(argv)
     if args.threads:
@@ -92,7 +94,9 @@ def main(argv: list[str] | None = None) -> None:
     loss = hydra.utils.instantiate(cfg.loss, synthesis="depth")
     light = int(cfg.data.lights.test[0]) if cfg.data.get("lights") and cfg.data.lights.get("test") else -1
     n_src = int(cfg.data.n_src_views.train)
-    dataset = datamodule.dataset("train", n_src_views=n_src, image_set="train", depth_source="gt", lights=[light])
+    dataset = datamodule.dataset(
+        "train", n_src_views=n_src, image_set=args.loss_image_set, depth_source="gt", lights=[light]
+    )
     steps = round(args.range / args.step)
     shifts = args.step * np.arange(-steps, steps + 1)
     print(f"{args.run}: shared shifts of the truth over +-{args.range:g} units, light {light}")
@@ -101,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
         indices = [i for i, key in enumerate(dataset.keys) if key.scene == s][:: args.every]
         views = sorted({dataset.keys[i].ref_view for i in indices})
         curves = {
-            f"unsupervised loss ({n_src} sources)": loss_curve(loss, dataset, indices, shifts),
+            f"unsupervised loss ({args.loss_image_set}, {n_src} src)": loss_curve(loss, dataset, indices, shifts),
             f"labels' shift, 1 - ZNCC ({args.image_set})": zncc_curve(
                 scene, views, light, args.image_set, datamodule.training_size(), shifts
             ),
