@@ -4,10 +4,10 @@ On the ground truth of a run's training views (the test light), moved by one sha
 units) over ``--range``: the unsupervised loss of the run's config (``conf/loss``, depth warping by the truth +
 ``delta`` of the ``--loss-image-set`` images, by default the training's, with the training's ``n_src_views``)
 and the cost the labels' shift minimises (``recon/shift.py``: 1 - ZNCC on the ``--image-set`` images,
-``pseudo/shift=photometric``'s defaults). Per scene it prints where each curve is lowest (between grid points by a parabola) and how much it
-rises at ``delta = +-1`` and ``+-3`` units against its value at 0 (a percentage of it). A loss that rises by
-a fraction of a percent over a millimetre cannot hold a network to the surface along the rays; a minimum away
-from 0 is the offset the criterion itself prefers.
+``pseudo/shift=photometric``'s defaults). Per scene it prints where each curve is lowest (between grid points
+by a parabola) and how much it rises at ``delta = +-1`` and ``+-3`` units against its value at 0 (a percentage
+of it). A loss that rises by a fraction of a percent over a millimetre cannot hold a network to the surface
+along the rays; a minimum away from 0 is the offset the criterion itself prefers.
 
     python bench/shift_sensitivity.py RUN                 # RUN: a run folder (its config.yaml)
     python bench/shift_sensitivity.py RUN --every 3 --threads 1
