@@ -297,3 +297,18 @@ def test_a_round_killed_after_its_shift_was_chosen_keeps_that_shift(tiny_synthet
             read_pfm(resumed.labels_dir / scene.name / f"{v:08d}.pfm"),
             read_pfm(whole.labels_dir / scene.name / f"{v:08d}.pfm"),
         )
+
+
+def test_a_scene_that_keeps_its_previous_labels_keeps_them_unshifted(tiny_synthetic, tmp_path):
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    good = _labeler().run(OracleNet(scene), dm, tmp_path / "round1", progress=False)
+    noisy = OracleNet(scene)
+    for i, (T, depth) in enumerate(noisy.views):  # nothing consistent: no surface, the previous labels kept
+        noisy.views[i] = (T, np.where(depth > 0, depth + 7.0 * i, 0).astype(np.float32))
+    wrong = _labeler(consistency=ConsistencyFilter(r_max=0.01, n_min=3, n_neighbors=4), shift=PhotometricShift())
+    kept = wrong.run(noisy, dm, tmp_path / "round2", previous_labels=good.labels_dir, progress=False)
+    assert not (kept.labels_dir / scene.name / "shift.json").exists() and kept.metrics["shift_mean"] == 0.0
+    np.testing.assert_array_equal(
+        read_pfm(kept.labels_dir / scene.name / "00000003.pfm"), read_pfm(good.labels_dir / scene.name / "00000003.pfm")
+    )

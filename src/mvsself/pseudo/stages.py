@@ -368,7 +368,8 @@ class LabelStage(Stage[Scene, None]):
         return self.scenes
 
     def outputs(self, scene: Scene) -> list[Path]:
-        shift = [self.layout.label_shift(scene.name)] if self.shift is not None else []
+        shifted = self.shift is not None and self.source(scene) is not LabelSource.PREVIOUS
+        shift = [self.layout.label_shift(scene.name)] if shifted else []
         return shift + [path for v in sorted(scene.pairs) for path in self._files(scene.name, v)]
 
     def _files(self, scene: str, view: int) -> list[Path]:
@@ -420,8 +421,8 @@ class LabelStage(Stage[Scene, None]):
             files = view.hr_images if self.shift.image_set == "hr" else view.images
             if self.light not in files:
                 raise FileNotFoundError(
-                    f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} "
-                    f"for pseudo.shift (its images: {sorted(files)}); set pseudo.shift.image_set=train or shift: null"
+                    f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} for "
+                    f"pseudo.shift (its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
                 )
             images[v] = read_image(files[self.light])
             cameras[v] = resize_camera(view.camera, (images[v].shape[1], images[v].shape[0]), source=files[self.light])

@@ -10,7 +10,8 @@ each view's sources into it at ``label + delta``, and keeps the ``delta`` of the
 Conventions are :mod:`mvsself.geometry.warping`'s (world->camera extrinsics, z-depth, integer pixel centres).
 Labels of another size than the images are resampled bilinearly with pixel centres aligned (the convention
 of :func:`~mvsself.geometry.cameras.scale_intrinsics`); a pixel whose resampling touches a pixel without a
-label is left out, and so is a pixel that falls outside a source image at any searched shift.
+label is left out, and so is a pixel whose patch reaches outside a source image at any searched shift (a patch
+that reaches past the border changes with the shift and pulls it one way).
 """
 
 from __future__ import annotations

@@ -16,5 +16,7 @@ shift:
   window: 5
   n_src_views: 4
   # the high-resolution images where the data has them: at the training size the truth itself came out up to
-  # 0.5 mm off on the synthetic data, at the HRR size within 0.1 mm
+  # 0.5 mm off on the synthetic data, at the HRR size within 0.1 mm. The cost is pixels x shifts x sources: a
+  # 25-view scene at 256x192 takes about 20 s on one CPU thread, DTU's 49 views at 1600x1200 about 80 times
+  # that (a GPU, or image_set: train)
   image_set: hr
