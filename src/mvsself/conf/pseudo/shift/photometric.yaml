@@ -8,7 +8,7 @@ defaults:
   - _self_
 
 shift:
-  # the search, +-max_shift depth intervals (DTU: 2.65 mm, the synthetic data: about 3.3) in 2 * steps + 1 shifts;
+  # the search, +-max_shift depth intervals (DTU's cam files: 2.5 mm, the synthetic data's: 3.3) in 2 * steps + 1 shifts;
   # the labels of the 450-step initialisations of seeds 1-3 needed -0.9 to +0.8 mm
   max_shift: 1.0
   steps: 16
