@@ -9,7 +9,7 @@ defaults:
 
 shift:
   # the search, +-max_shift depth intervals (DTU's cam files: 2.5 mm, the synthetic data's: 3.3) in 2 * steps + 1 shifts;
-  # the labels of the 450-step initialisations of seeds 1-3 needed -0.9 to +0.8 mm
+  # the labels of the 450-step initialisations of seeds 1-3 took shifts of -0.6 to +0.8 mm
   max_shift: 1.0
   steps: 16
   # ZNCC patches (pixels of image_set's images) between each labelled pixel and its best n_src_views sources
