@@ -25,17 +25,10 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from mvsself.data.dataset import view_image
 from mvsself.data.transforms import resize_camera, resize_depth
-from mvsself.io import read_image, read_pfm
-from mvsself.recon.shift import PhotometricShift
-
-
-def parabola_minimum(shifts: np.ndarray, cost: np.ndarray) -> float:
-    i = min(max(int(np.argmin(cost)), 1), len(cost) - 2)
-    left, centre, right = cost[i - 1], cost[i], cost[i + 1]
-    curvature = left - 2 * centre + right
-    step = shifts[1] - shifts[0]
-    return float(shifts[i] + (0.5 * step * (left - right) / curvature if curvature > 0 else 0.0))
+from mvsself.io import read_pfm
+from mvsself.recon.shift import PhotometricShift, parabola_minimum
 
 
 def rise(shifts: np.ndarray, cost: np.ndarray, at: float) -> float:
@@ -67,9 +60,7 @@ def zncc_curve(scene, views: list[int], light: int, image_set: str, training_siz
         if v in views:
             camera = resize_camera(view.camera, training_size) if training_size else view.camera
             depths[v] = resize_depth(read_pfm(view.depth), camera.image_size)
-        path = (view.hr_images if image_set == "hr" else view.images)[light]
-        images[v] = read_image(path)
-        cameras[v] = resize_camera(view.camera, (images[v].shape[1], images[v].shape[0]), source=path)
+        images[v], cameras[v] = view_image(view, light, image_set)
     step = shifts[1] - shifts[0]
     steps = (len(shifts) - 1) // 2
     criterion = PhotometricShift(max_shift=steps * step, steps=steps, image_set=image_set)

@@ -13,7 +13,7 @@ from torch.utils.data import Dataset
 from mvsself.data.layouts import SINGLE_LIGHT
 from mvsself.data.transforms import resize_camera, resize_depth, resize_image, resize_spread
 from mvsself.io import MVSFormatError, read_image, read_pfm
-from mvsself.types import MVSSample, Scene
+from mvsself.types import Camera, MVSSample, Scene, View
 
 DepthSource = Literal["gt", "pseudo", "none"]
 ImageSet = Literal["train", "hr"]
@@ -35,6 +35,28 @@ def pseudo_spread_path(folder: str | Path, scene: str, view: int) -> Path:
     """Where the spread of a pseudo label lives, when its labels have one: ``{folder}/{scene}/{view:08d}_spread.pfm``
     (scene units; the data serves it as ``depth_spread``)."""
     return Path(folder) / scene / f"{view:08d}_spread.pfm"
+
+
+def view_image(
+    view: View, light: int, image_set: ImageSet, size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, Camera]:
+    """``view``'s ``image_set`` image (``train`` or ``hr``) under ``light`` and its camera for that image's size:
+    a training image must be the size its cam file says, a high-resolution one may be any size of the same
+    aspect ratio. ``size`` (width, height): both resized to it."""
+    path = (view.hr_images if image_set == "hr" else view.images)[light]
+    image = read_image(path)
+    camera, actual = view.camera, (image.shape[1], image.shape[0])
+    if actual != camera.image_size:
+        if image_set == "train":
+            raise MVSFormatError(
+                path,
+                f"image is {actual[0]}x{actual[1]}, its scan's images are "
+                f"{camera.image_size[0]}x{camera.image_size[1]}",
+            )
+        camera = resize_camera(camera, actual, source=path)
+    if size is not None:
+        image, camera = resize_image(image, size), resize_camera(camera, size, source=path)
+    return image, camera
 
 
 class MVSDataset(Dataset):
@@ -97,22 +119,7 @@ class MVSDataset(Dataset):
         view_ids = [key.ref_view] + [s for s, _ in scene.pairs[key.ref_view][: self.n_src_views]]
         images, intrinsics, extrinsics = [], [], []
         for v in view_ids:
-            view = scene.views[v]
-            path = (view.hr_images if self.image_set == "hr" else view.images)[key.light]
-            image = read_image(path)
-            camera = view.camera
-            actual = (image.shape[1], image.shape[0])
-            if actual != camera.image_size:
-                if self.image_set == "train":
-                    raise MVSFormatError(
-                        path,
-                        f"image is {actual[0]}x{actual[1]}, its scan's images are "
-                        f"{camera.image_size[0]}x{camera.image_size[1]}",
-                    )
-                camera = resize_camera(camera, actual, source=path)
-            if self.image_size is not None:
-                image = resize_image(image, self.image_size)
-                camera = resize_camera(camera, self.image_size, source=path)
+            image, camera = view_image(scene.views[v], key.light, self.image_set, self.image_size)
             images.append(torch.from_numpy(image).permute(2, 0, 1))
             intrinsics.append(torch.from_numpy(camera.K))
             extrinsics.append(torch.from_numpy(camera.cam_T_world))

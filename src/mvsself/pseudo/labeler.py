@@ -100,8 +100,7 @@ class PseudoLabeler:
         self.label_thresholds = tuple(label_thresholds)
         self.per_round = {part: {k: list(v) for k, v in fields.items()} for part, fields in (per_round or {}).items()}
         self._parts = {"inference": inference, "consistency": consistency, "fusion": fusion, "surface": surface}
-        self._parts["labels"] = self.labels
-        self._parts["shift"] = shift
+        self._parts |= {"labels": self.labels, "shift": shift}
         for part, fields in self.per_round.items():
             if part not in PARTS:
                 raise ValueError(f"per_round sets the fields of {PARTS}, got {part!r}")

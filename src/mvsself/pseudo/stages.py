@@ -22,8 +22,8 @@ from typing import ClassVar, Protocol
 import numpy as np
 import torch
 
-from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path
-from mvsself.data.transforms import resize_camera, resize_depth, resize_image, resize_spread
+from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path, view_image
+from mvsself.data.transforms import resize_depth, resize_image, resize_spread
 from mvsself.eval.label_metrics import LabelledView, label_quality
 from mvsself.io import (
     atomic_write,
@@ -424,8 +424,7 @@ class LabelStage(Stage[Scene, None]):
                     f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} for "
                     f"pseudo.shift (its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
                 )
-            images[v] = read_image(files[self.light])
-            cameras[v] = resize_camera(view.camera, (images[v].shape[1], images[v].shape[0]), source=files[self.light])
+            images[v], cameras[v] = view_image(view, self.light, self.shift.image_set)
         interval = float(np.median([self.cameras[scene.name][v].depth_interval for v in labels]))
         estimate = self.shift.estimate(labels, images, cameras, scene.pairs, interval, self.device)
         if estimate.at_edge:

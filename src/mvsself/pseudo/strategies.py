@@ -65,7 +65,9 @@ class LabelStrategy(ABC):
             upstream,
             parts.thresholds,
             **spread,
-            **({"shift": parts.shift, "light": parts.light, "device": parts.device} if parts.shift else {}),
+            shift=parts.shift,
+            light=parts.light,
+            device=parts.device,
         )
 
 

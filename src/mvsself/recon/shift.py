@@ -28,7 +28,7 @@ from mvsself.geometry.warping import project_depth_hypotheses, relative_pose, sa
 from mvsself.params import LabelShiftParams
 from mvsself.types import Camera
 
-__all__ = ["PhotometricShift", "ShiftEstimate"]
+__all__ = ["PhotometricShift", "ShiftEstimate", "parabola_minimum"]
 
 _CHUNK = 8  # shifts warped at once: bounds memory to a few copies of (chunk, H, W)
 
@@ -88,7 +88,7 @@ class PhotometricShift(LabelShiftParams):
             return ShiftEstimate(0.0, shifts.tolist(), [float("nan")] * len(shifts), 0, False)
         mean = (total / pixels).cpu().numpy()
         return ShiftEstimate(
-            self._minimum(shifts, mean),
+            parabola_minimum(shifts, mean),
             shifts.tolist(),
             mean.tolist(),
             pixels,
@@ -154,13 +154,14 @@ class PhotometricShift(LabelShiftParams):
         covariance = box(ref * warped) - mean_r * mean_w
         return 1 - covariance / (var_r.clamp_min(1e-6) * var_w.clamp_min(1e-6)).sqrt()
 
-    @staticmethod
-    def _minimum(shifts: np.ndarray, cost: np.ndarray) -> float:
-        """The shift of the lowest cost, between grid points by a parabola through it and its neighbours."""
-        i = int(np.argmin(cost))
-        if i in (0, len(shifts) - 1):
-            return float(shifts[i])
-        left, centre, right = cost[i - 1], cost[i], cost[i + 1]
-        curvature = left - 2 * centre + right
-        step = shifts[1] - shifts[0]
-        return float(shifts[i] + (0.5 * step * (left - right) / curvature if curvature > 0 else 0.0))
+
+def parabola_minimum(shifts: np.ndarray, cost: np.ndarray) -> float:
+    """The shift of the lowest ``cost`` on the even grid ``shifts``, between grid points by a parabola through it
+    and its neighbours; the end of the grid where the lowest cost lies there."""
+    i = int(np.argmin(cost))
+    if i in (0, len(shifts) - 1):
+        return float(shifts[i])
+    left, centre, right = cost[i - 1], cost[i], cost[i + 1]
+    curvature = left - 2 * centre + right
+    step = shifts[1] - shifts[0]
+    return float(shifts[i] + (0.5 * step * (left - right) / curvature if curvature > 0 else 0.0))
