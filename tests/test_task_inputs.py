@@ -87,3 +87,18 @@ def test_a_missing_checkpoint_is_named_before_any_work(task, tmp_path):
     with pytest.raises(FileNotFoundError, match=re.escape(f"checkpoint {missing}: no such file")):
         run_task(cfg, tmp_path / "run")
     assert not (tmp_path / "data").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error"),
+    [
+        (["eval.shift=maybe"], "eval.shift must be true or false, got 'maybe'"),
+        (["eval.shift_search.window=4"], "window"),
+    ],
+)
+def test_a_bad_test_time_shift_is_named_before_any_work(overrides, error, tmp_path):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", ["task=eval", "ckpt=unused.pt", "eval.shift=true", *overrides])
+    with pytest.raises(Exception, match=error):
+        run_task(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "eval").exists()

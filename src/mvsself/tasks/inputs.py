@@ -39,6 +39,7 @@ def check_inputs(
         check_synthesis_term(cfg)
     if evaluation:
         hydra.utils.instantiate(cfg.eval.consistency)
+        check_test_shift(cfg)
     for path in checkpoints:
         if path:
             check_checkpoint(cfg, path)
@@ -65,6 +66,16 @@ def check_synthesis_term(cfg: DictConfig) -> None:
         check_synthesis(node.synthesis_weight, node.synthesis_where)
     except ValueError as error:
         raise ValueError(f"pseudo.synthesis: {error}") from None
+
+
+def check_test_shift(cfg: DictConfig) -> None:
+    """``eval.shift`` is a boolean and, when on, ``eval.shift_search`` has values the search takes: an evaluation
+    would otherwise stop at the first test scan, after the training and the held-out views."""
+    shift = cfg.eval.get("shift", False)
+    if not isinstance(shift, bool):
+        raise ValueError(f"eval.shift must be true or false, got {shift!r}")
+    if shift:
+        hydra.utils.instantiate(cfg.eval.shift_search)
 
 
 def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:
