@@ -94,6 +94,7 @@ def test_a_missing_checkpoint_is_named_before_any_work(task, tmp_path):
     [
         (["eval.shift=maybe"], "eval.shift must be true or false, got 'maybe'"),
         (["eval.shift_search.window=4"], "window"),
+        (["eval.shift_search.image_set=train"], "image_set='train' is not used"),
     ],
 )
 def test_a_bad_test_time_shift_is_named_before_any_work(overrides, error, tmp_path):

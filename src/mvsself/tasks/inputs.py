@@ -75,7 +75,12 @@ def check_test_shift(cfg: DictConfig) -> None:
     if not isinstance(shift, bool):
         raise ValueError(f"eval.shift must be true or false, got {shift!r}")
     if shift:
-        hydra.utils.instantiate(cfg.eval.shift_search)
+        search = hydra.utils.instantiate(cfg.eval.shift_search)
+        if search.image_set != "hr":  # the schema's field, of the labels' shift
+            raise ValueError(
+                f"eval.shift_search.image_set={search.image_set!r} is not used: the test views' own images are "
+                "matched (eval.image_size sets their size)"
+            )
 
 
 def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:

@@ -31,8 +31,8 @@ consistency:
   average: true
   unique: false
 # Before fusion, move each test scan's depths along the rays by the one shift its photographs agree with best
-# (recon/shift.py, the labels' shift of pseudo/shift=photometric, here on the test views' own images; its
-# image_set is not used): a lean the whole scan shares passes the consistency filter above, not the photographs.
+# (recon/shift.py, the labels' shift of pseudo/shift=photometric, here on the test views' own images, so its
+# image_set stays hr): a lean the whole scan shares passes the consistency filter above, not the photographs.
 # The depth metrics and maps are of the shifted depths; each scan's shift is test/<scan>/gt_free/shift.
 shift: false
 shift_search:
