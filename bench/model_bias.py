@@ -16,11 +16,16 @@ absolute error and the share within 2 scene units, over the pixels with ground t
   in the two halves.
 * ``--centre-range``: sweep each sample over a range of the same width centred on its median true
   depth (a diagnostic with ground truth, never a method).
+* ``--shift``: also each depth moved by its scene's photometric shift (:class:`~mvsself.recon.shift.PhotometricShift`,
+  its defaults, as ``pseudo/shift=photometric`` and ``eval.shift`` choose it), read from the model's depths of
+  every view of the scene under the first of ``--lights``: the lean that remains once a search without ground
+  truth has taken out what the scene's photographs can see.
 * ``--labels DIR`` (train split): the same errors against a round's pseudo labels, and against the truth
   split by whether a pixel has a label (where the model learns from labels and where nothing holds it).
 
     python bench/model_bias.py RUN RUN/checkpoints/unsup_final.pt --split train,val --bn running,batch --coarse
     python bench/model_bias.py RUN RUN/checkpoints/iter1.pt --split train --labels RUN/pseudo/round1/labels
+    python bench/model_bias.py RUN RUN/checkpoints/unsup_final.pt --split train,val --bn batch --shift
 """
 
 from __future__ import annotations
@@ -35,11 +40,12 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from mvsself.data.dataset import pseudo_label_path
+from mvsself.data.dataset import pseudo_label_path, view_image
 from mvsself.io import read_pfm
 from mvsself.losses.pseudo import label_at
 from mvsself.models import load_weights
 from mvsself.models.batch import inference_mode
+from mvsself.recon.shift import PhotometricShift
 
 BINS = np.linspace(-0.5, 0.5, 6)  # where the truth lies in the range: five bins from near to far
 
@@ -85,29 +91,68 @@ class Tally:
         return {name: stats(np.concatenate(parts)) for name, parts in self.errors.items()}
 
 
+def depth_range(sample, centre: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sample's plane-sweep range, or (``--centre-range``) one as wide centred on its median true depth."""
+    depth_min, depth_max = sample["depth_min"][None], sample["depth_max"][None]
+    if centre:
+        truth = sample["depth"]
+        middle, half = truth[truth > 0].median(), (depth_max - depth_min) / 2
+        depth_min, depth_max = middle - half, middle + half
+    return depth_min, depth_max
+
+
+def infer(net, sample, args, keep_volumes: bool = False):
+    depth_min, depth_max = depth_range(sample, args.centre_range)
+    return net(
+        sample["images"][None],
+        sample["intrinsics"][None],
+        sample["extrinsics"][None],
+        depth_min,
+        depth_max,
+        n_levels=args.levels,
+        keep_volumes=keep_volumes,
+    )
+
+
+def scene_shifts(net, dataset, args) -> dict[int, float]:
+    """Each scene's photometric shift of the model's depths (scene index -> shift, scene units), from every view
+    of the scene under the first light it is sampled in; no ground truth is read."""
+    search = PhotometricShift()
+    depths: dict[int, dict[int, np.ndarray]] = {}
+    light: dict[int, int] = {}
+    for i, key in enumerate(dataset.keys):
+        if light.setdefault(key.scene, key.light) != key.light:
+            continue
+        depths.setdefault(key.scene, {})[key.ref_view] = infer(net, dataset[i], args).depth[0].float().numpy()
+    shifts = {}
+    for index, views in depths.items():
+        scene = dataset.scenes[index]
+        images, cameras = {}, {}
+        for v in views:
+            images[v], cameras[v] = view_image(scene.views[v], light[index], search.image_set)
+        interval = float(np.median([scene.views[v].camera.depth_interval for v in views]))
+        estimate = search.estimate(views, images, cameras, scene.pairs, interval)
+        shifts[index] = estimate.shift
+        edge = " (at the search's edge)" if estimate.at_edge else ""
+        print(f"  {scene.name}: photometric shift {estimate.shift:+.3f}{edge}")
+    return shifts
+
+
 def measure(net, dataset, args, bn: str, labels: Path | None = None) -> dict[str, dict[str, float]]:
     tally = Tally()
     net.inference_batch_norm = bn
     with inference_mode(net, "off"):
+        shifts = scene_shifts(net, dataset, args) if args.shift else {}
         for i in range(0, len(dataset), args.every):
-            sample = dataset[i]
+            sample, key = dataset[i], dataset.keys[i]
             truth = sample["depth"][None]
-            depth_min, depth_max = sample["depth_min"][None], sample["depth_max"][None]
-            if args.centre_range:
-                middle, half = truth[truth > 0].median(), (depth_max - depth_min) / 2
-                depth_min, depth_max = middle - half, middle + half
-            out = net(
-                sample["images"][None],
-                sample["intrinsics"][None],
-                sample["extrinsics"][None],
-                depth_min,
-                depth_max,
-                n_levels=args.levels,
-                keep_volumes=True,
-            )
+            depth_min, depth_max = depth_range(sample, args.centre_range)
+            out = infer(net, sample, args, keep_volumes=True)
             tally.add("final", out.depth, truth, truth > 0)
+            if shifts:
+                shifted = torch.where(out.depth > 0, out.depth + shifts[key.scene], out.depth)
+                tally.add("final + the scene's photometric shift", shifted, truth, truth > 0)
             if labels is not None:
-                key = dataset.keys[i]
                 label = torch.from_numpy(
                     read_pfm(pseudo_label_path(labels, dataset.scenes[key.scene].name, key.ref_view))
                 )[None]
@@ -149,6 +194,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--per-level", action="store_true", help="each pyramid level against the truth")
     parser.add_argument("--coarse", action="store_true", help="the coarsest level's regression, three ways")
     parser.add_argument("--centre-range", action="store_true", help="range centred on the median true depth")
+    parser.add_argument("--shift", action="store_true", help="also with each scene's photometric shift")
     parser.add_argument("--json", type=Path, default=None, help="also write every figure here")
     args = parser.parse_args(argv)
     cfg = OmegaConf.load(args.run / "config.yaml")

@@ -248,9 +248,16 @@ def test_the_labels_shift_is_off_by_default_and_set_from_the_command_line():
         chosen = compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.max_shift=2"])
         with pytest.raises(Exception, match="window"):
             compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.window=five"])
+        # the shift matches the images the labels were inferred from, unless told otherwise
+        lri = ["pseudo/shift=photometric", "pseudo.callback.labeler.inference.image_set=train"]
+        from_training_images = compose("config", overrides=lri)
+        told = compose("config", overrides=[*lri, "pseudo.shift.image_set=hr"])
     assert default.pseudo.shift is None and instantiate(default.pseudo.callback.labeler).shift is None
     labeler = instantiate(chosen.pseudo.callback.labeler)
     assert labeler.shift == PhotometricShift(max_shift=2.0)
+    assert labeler.shift.image_set == "hr"
+    assert instantiate(from_training_images.pseudo.callback.labeler).shift.image_set == "train"
+    assert instantiate(told.pseudo.callback.labeler).shift.image_set == "hr"
     assert _labeler(shift=labeler.shift, per_round={"shift": {"steps": [8, 4]}}).for_round(2).shift.steps == 4
     with pytest.raises(ValueError, match="no shift"):
         _labeler(per_round={"shift": {"steps": [8]}})

@@ -14,13 +14,15 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from mvsself.data import SyntheticDataModule
+from mvsself.data import MVSDataModule, SyntheticDataModule
 from mvsself.data.datamodules import SPLITS
 from mvsself.data.synthetic import SyntheticWriter
 from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import checked_state_dict
+from mvsself.recon.shift import PhotometricShift
 from mvsself.systems.pseudo_supervised import check_synthesis
 from mvsself.tasks.building import build_datamodule
+from mvsself.types import Scene
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +45,9 @@ def check_inputs(
     for path in checkpoints:
         if path:
             check_checkpoint(cfg, path)
-    check_data(cfg)
+    datamodule = check_data(cfg)
+    if pseudo_labels and datamodule is not None:
+        check_label_shift_images(callback.labeler.shift, datamodule.scenes("train"))
 
 
 def check_label_loss(cfg: DictConfig, labels_have_spread: bool) -> None:
@@ -93,13 +97,28 @@ def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:
     checked_state_dict(net, path)
 
 
-def check_data(cfg: DictConfig) -> None:
+def check_data(cfg: DictConfig) -> MVSDataModule | None:
     """The configured data: its module's arguments, and every split's scenes parsed (root, layout, scan names,
-    each view's files). The built-in synthetic data is parsed only when it is already generated; else the task
-    generates it, in a layout that needs no check."""
+    each view's files); the data module, or None for the built-in synthetic data when it is not generated yet
+    (the task generates it, in a layout that needs no check)."""
     datamodule = build_datamodule(cfg)
     if isinstance(datamodule, SyntheticDataModule):
         if not SyntheticWriter(datamodule.root, datamodule.generator, progress=False).is_complete():
-            return
+            return None
     for split in SPLITS:
         datamodule.scenes(split)
+    return datamodule
+
+
+def check_label_shift_images(shift: PhotometricShift | None, scenes: list[Scene]) -> None:
+    """Every training view has an image of the set the labels' shift matches (``pseudo.shift.image_set``): a
+    round would otherwise stop at its first shift, after the initialisation and the round's inference."""
+    if shift is None or shift.image_set != "hr":  # every view has its training images
+        return
+    for scene in scenes:
+        for v, view in sorted(scene.views.items()):
+            if not view.hr_images:
+                raise FileNotFoundError(
+                    f"pseudo.shift.image_set='hr': {scene.name} view {v} has no high-resolution image (this data "
+                    "has none): set pseudo.shift.image_set=train, or pseudo/shift=none"
+                )

@@ -15,8 +15,9 @@ shift:
   # ZNCC patches (pixels of image_set's images) between each labelled pixel and its best n_src_views sources
   window: 5
   n_src_views: 4
-  # the high-resolution images where the data has them: at the training size the truth itself came out up to
+  # the images the labels were inferred from (HRR: the high-resolution ones; experiment=scan24_cpu, whose
+  # photographs have no second set: the training ones). At the training size the truth itself came out up to
   # 0.5 mm off on the synthetic data, at the HRR size within 0.1 mm. The cost is pixels x shifts x sources: a
   # 25-view scene at 256x192 takes about 20 s on one CPU thread, DTU's 49 views at 1600x1200 about 80 times
   # that (a GPU, or image_set: train)
-  image_set: hr
+  image_set: ${pseudo.callback.labeler.inference.image_set}
