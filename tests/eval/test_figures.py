@@ -20,6 +20,13 @@ def test_each_metric_has_its_own_panel_and_axis_and_gaps_stay_gaps(tmp_path):
     assert picture.shape[1] > 2 * picture.shape[0]  # two panels side by side
 
 
+def test_values_that_three_digits_write_alike_get_the_decimals_that_tell_them_apart():
+    series = {"mask covered": [99.965, 99.979, 99.985], "points inside": [90.135, 89.884, 90.001]}
+    covered, inside = stage_figure(series, ["init", "iter1", "iter2"], "per stage").get_axes()
+    assert [t.get_text() for t in covered.texts] == ["99.965", "99.979", "99.985"]  # not "100" three times
+    assert [t.get_text() for t in inside.texts] == ["90.1", "89.9", "90"]  # three digits already tell them apart
+
+
 def test_heatmap_labels_axes_and_every_cell_and_marks_failed_ones(tmp_path):
     grid = np.array([[0.5, 0.4], [np.nan, 0.2]])
     figure = heatmap_figure(

@@ -30,6 +30,17 @@ def _finite(value) -> bool:
     return isinstance(value, int | float) and math.isfinite(value)
 
 
+def _point_labels(values: np.ndarray) -> list[str]:
+    """Each value with three significant digits, or, where that writes two different values alike (99.965 and
+    99.985 both "100"), with the decimals that the panel's two closest values need."""
+    labels = [f"{v:.3g}" for v in values]
+    distinct = np.unique(values[np.isfinite(values)])
+    if len({f"{v:.3g}" for v in distinct}) == len(distinct):
+        return labels
+    decimals = min(max(int(np.ceil(-np.log10(np.diff(distinct).min()))), 0), 6)
+    return [f"{v:.{decimals}f}" for v in values]
+
+
 def stage_figure(series: dict[str, Sequence[float | None]], stages: Sequence[str], title: str) -> Figure:
     """One panel per series (a metric over the stages ``init, iter1, ...``), each with its own y axis and its
     values written at the points; a missing value (None, NaN) leaves a gap."""
@@ -41,9 +52,9 @@ def stage_figure(series: dict[str, Sequence[float | None]], stages: Sequence[str
         axes = figure.add_subplot(1, len(shown), n + 1)
         y = np.array([v if _finite(v) else np.nan for v in values], float)
         axes.plot(x, y, marker="o", color=f"C{n}")
-        for xi, yi in zip(x, y, strict=True):
+        for xi, yi, label in zip(x, y, _point_labels(y), strict=True):
             if np.isfinite(yi):
-                axes.annotate(f"{yi:.3g}", (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=8)
+                axes.annotate(label, (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=8)
         axes.set_title(name, fontsize=10)
         axes.set_xticks(x, list(stages))
         axes.margins(x=0.15, y=0.25)
