@@ -12,7 +12,8 @@
 #   python run.py -m experiment=control_cpu seed=2 'pseudo/labels=mesh,consistency,soft' 'control.arms=[labels]' \
 #     ckpt=<run>/checkpoints/unsup_final.pt control.compare_with=<run>
 # With the lean taken out of every arm's test depths (eval.shift=true) the mesh labels beat more unsupervised
-# steps on the cloud in 2 of 3 seeds, against 1 of 3 without (docs/results.md, "Taking the lean out").
+# steps on the cloud in 3 of 5 seeds and on the held-out depth in 5 of 5 (docs/results.md, "Taking the lean
+# out" and "Two more seeds of the fair control").
 defaults:
   - override /data: synthetic
   - override /trainer: cpu
