@@ -68,6 +68,10 @@ class View:
     depth: Path | None = None  # ground-truth depth (PFM), if the dataset has it
     mask: Path | None = None  # foreground mask (PNG, 255 = object), if any
 
+    def image_files(self, image_set: str) -> dict[int, Path]:
+        """The images of ``image_set`` (``train`` or ``hr``), by lighting index."""
+        return self.hr_images if image_set == "hr" else self.images
+
 
 @dataclass(frozen=True)
 class EvalGroundTruth:

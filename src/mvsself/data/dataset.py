@@ -43,7 +43,7 @@ def view_image(
     """``view``'s ``image_set`` image (``train`` or ``hr``) under ``light`` and its camera for that image's size:
     a training image must be the size its cam file says, a high-resolution one may be any size of the same
     aspect ratio. ``size`` (width, height): both resized to it."""
-    path = (view.hr_images if image_set == "hr" else view.images)[light]
+    path = view.image_files(image_set)[light]
     image = read_image(path)
     camera, actual = view.camera, (image.shape[1], image.shape[0])
     if actual != camera.image_size:

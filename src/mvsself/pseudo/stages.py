@@ -260,7 +260,7 @@ class FuseStage(Stage[Scene, None]):
             for v in sorted(scene.pairs):
                 depth = read_pfm(self.layout.filtered(scene.name, v))
                 camera = read_cam_file(self.layout.inferred(scene.name, v).camera)
-                images = scene.views[v].hr_images if self.image_set == "hr" else scene.views[v].images
+                images = scene.views[v].image_files(self.image_set)
                 image = resize_image(read_image(images[self.light]), (depth.shape[1], depth.shape[0]))
                 yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
 
@@ -418,7 +418,7 @@ class LabelStage(Stage[Scene, None]):
         images, cameras = {}, {}
         for v in labels:
             view = scene.views[v]
-            files = view.hr_images if self.shift.image_set == "hr" else view.images
+            files = view.image_files(self.shift.image_set)
             if self.light not in files:
                 raise FileNotFoundError(
                     f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} for "
