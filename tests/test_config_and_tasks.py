@@ -121,7 +121,8 @@ def test_a_failed_task_leaves_metrics_with_the_error(tmp_path):
     with pytest.raises(ValueError, match=r"summary\.dir"):
         run_task(cfg, run_dir=tmp_path)
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert "time/summary_s" in saved and saved["error"].startswith("ValueError: task=summary reads")
+    # refused before the task's module is imported (tasks/preflight.py): an InputError, a ValueError
+    assert "time/summary_s" in saved and saved["error"].startswith("InputError: task=summary reads")
 
 
 def test_unknown_task(tmp_path):
@@ -131,7 +132,7 @@ def test_unknown_task(tmp_path):
     with pytest.raises(ValueError, match="unknown task 'dance'"):
         run_task(cfg, run_dir=tmp_path)
     tasks = {"generate", "train_unsup", "train_sup", "self_train", "pseudo", "eval", "pipeline", "control", "summary"}
-    assert set(TASKS) == tasks
+    assert set(TASKS) == tasks | {"sfm", "import_colmap"}
 
 
 @pytest.mark.parametrize(("key", "value"), [("weights", "warm"), ("loss", "l2")])
@@ -200,8 +201,14 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
         assert 0 <= saved[f"pseudo/iter{k}/coverage"] <= 1
         assert f"pseudo/iter{k}/time/infer_s" in saved
     assert saved["time/init_s"] > 0 and saved["time/pipeline_s"] >= saved["time/init_s"] + saved["time/eval_s"]
+    for stage in ("init", "iter2"):  # the unseen scene (eval.unseen), scored at every stage, and by region
+        assert saved[f"{stage}/unseen/test/depth/abs_err"] > 0 and f"{stage}/unseen/pcd/overall" in saved
+        assert f"{stage}/unseen/test/regions/objects/median_bias" in saved
+        assert f"{stage}/test/regions/edges/abs_err" in saved
+    assert (tmp_path / "eval" / "iter2" / "unseen" / "scan11.ply").is_file()
     report = (tmp_path / "report.md").read_text()
     assert "| iter2 |" in report and "Pseudo labels per round" in report
+    assert "## Unseen scene" in report and "- **iter2 against init**" in report
     assert (tmp_path / "report_stages.png").is_file() and "report_overview.png" in report
     assert (tmp_path / "report_overview.png").is_file()
     assert (tmp_path / "eval" / "iter2" / "maps" / "scan2" / "00000000_depth.png").is_file()
@@ -222,7 +229,8 @@ def test_pipeline_runs_end_to_end_reports_every_stage_and_resumes(tiny_synthetic
     with open_dict(cfg):
         cfg.eval.max_dist = 10.0
     run_task(cfg, run_dir=tmp_path)
-    assert evaluated == ["init", "iter1", "iter2"]
+    stages = ["init", "iter1", "iter2"]
+    assert evaluated == [*stages, *(f"{stage} (unseen)" for stage in stages)]
 
 
 def _tensorboard_has_maps_and_rounds(events_dir):

@@ -29,7 +29,7 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
             assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
     schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "label_shift", "mesh_labels"]
-    assert groups["schema"] == [*schemas, "pseudo", "surface"]
+    assert groups["schema"] == [*schemas, "photos", "pseudo", "surface"]
     assert groups["pseudo/labels"] == ["consistency", "mesh", "soft"]
     assert groups["pseudo/shift"] == ["none", "photometric"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
@@ -60,13 +60,13 @@ def test_help_lists_user_groups_and_prints_the_overridden_config(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     lines = done.stdout.splitlines()
     for line in (
-        "data: dtu, dtu_scan24, mine, synthetic, tanks",
+        "data: dtu, dtu_scan24, mine, photos, synthetic, tanks",
         "mygroup: one",
         "mygroup/sub: two",
         "viasearchpath: three",
         "experiment/ablation/filtering: off, on",
-        "schema: consistency, consistency_labels, fusion, generator, inference, label_shift, mesh_labels, pseudo, "
-        "surface",
+        "schema: consistency, consistency_labels, fusion, generator, inference, label_shift, mesh_labels, photos, "
+        "pseudo, surface",
         "pseudo/labels: consistency, mesh, soft",
         "pseudo/shift: none, photometric",
         "== Config ==",

@@ -20,6 +20,7 @@ from omegaconf import DictConfig
 import mvsself.conf  # noqa: F401  (importing it registers the config schemas, before @hydra.main composes)
 from mvsself.cli_help import HELP_FLAGS, fast_group_listing
 from mvsself.tasks.devices import check_launch
+from mvsself.tasks.preflight import InputError
 from mvsself.tasks.runner import objective, run_task
 
 
@@ -51,8 +52,11 @@ def run(cfg: DictConfig) -> float | None:
 
 
 def is_input_error(error: BaseException) -> bool:
-    """A file the user gave that is missing or not what it should be: its message names the file and says what
-    is wrong, so a traceback would only bury it."""
-    from mvsself.io.errors import MVSFormatError  # the io package loads torch: imported once a task has run
+    """A file the user gave that is missing or not what it should be, or a value a task refused before it started
+    (:class:`~mvsself.tasks.preflight.InputError`): its message names the file or key and says what is wrong, so
+    a traceback would only bury it."""
+    if isinstance(error, FileNotFoundError | InputError):
+        return True  # without importing the io package, which loads torch: a preflight's refusal answers at once
+    from mvsself.io.errors import MVSFormatError
 
-    return isinstance(error, MVSFormatError | FileNotFoundError)
+    return isinstance(error, MVSFormatError)

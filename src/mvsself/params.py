@@ -9,20 +9,76 @@ loading the training code.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
+
+if TYPE_CHECKING:  # typing.Self is Python 3.11's; the package supports 3.10
+    from typing_extensions import Self
+
+# The units a length of the pseudo-label round or of the depth metrics may be given in (docs/method.md,
+# "Conventions"): "scene", the scene's own units (mm on DTU, the built-in data's DTU-like millimetres), or
+# "interval", the scene's depth interval (:func:`scene_interval`: the cam files' plane step), which structure from
+# motion's arbitrary units scale with. Each node with a length has a ``unit`` field; "scene" is every default.
+LENGTH_UNITS = ("scene", "interval")
+
+
+class _HasInterval(Protocol):
+    depth_interval: float
+
+
+def scene_interval(cameras: Iterable[_HasInterval]) -> float:
+    """A scene's depth interval: the median ``depth_interval`` of its cameras (the cam files' plane step), the
+    unit of every length given with ``unit: interval`` (and of the labels' shift search)."""
+    import numpy as np  # here: importing the parameters stays light (the command line's start-up checks)
+
+    intervals = [float(c.depth_interval) for c in cameras]
+    if not intervals:
+        raise ValueError("a scene's depth interval needs at least one camera")
+    interval = float(np.median(intervals))
+    if not interval > 0:
+        raise ValueError(f"the cameras' depth interval must be positive for lengths in intervals, got {interval}")
+    return interval
+
+
+def check_unit(unit: str, where: str) -> None:
+    """``unit`` is one of :data:`LENGTH_UNITS`; else a ``ValueError`` naming ``where``."""
+    if unit not in LENGTH_UNITS:
+        raise ValueError(f"{where} must be one of {LENGTH_UNITS}, got {unit!r}")
+
+
+def in_scene_units(value: float | None, unit: str, interval: float) -> float | None:
+    """``value`` (``None``: off) given in ``unit`` as scene units, for a scene whose depth interval is ``interval``."""
+    if value is None or unit == "scene":
+        return value
+    check_unit(unit, "unit")
+    return value * interval
+
+
+_P = TypeVar("_P")
+
+
+def _resolved(params: _P, interval: float, *lengths: str) -> _P:
+    """``params`` with its ``lengths`` fields in scene units (``unit`` "scene"), for a scene of ``interval``."""
+    if params.unit == "scene":
+        return params
+    values: dict[str, Any] = {name: in_scene_units(getattr(params, name), params.unit, interval) for name in lengths}
+    return dataclasses.replace(params, **values, unit="scene")
+
 
 # The synthetic data's on-disk format; part of every generator fingerprint.
-FORMAT_VERSION = 1
+# 2: the test scans carry object masks (masks/{view:08d}.png).
+FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True)
 class ConsistencyParams:
     """Multi-view consistency (see :mod:`mvsself.recon.filter`): a depth agrees with a neighbour view within
-    ``r_max`` -- scene units, or with ``relative`` a fraction of the depth -- and is kept when more than
-    ``n_min`` neighbours agree."""
+    ``r_max`` -- in ``unit`` (scene units or the scene's depth intervals), or with ``relative`` a fraction of the
+    depth -- and is kept when more than ``n_min`` neighbours agree. ``pixel_max`` and ``disparity_max`` are pixels."""
 
     r_max: float | None = 2.0
     relative: bool = False
@@ -36,8 +92,15 @@ class ConsistencyParams:
     unique: bool = False
     # Source views compared at once (bounds memory: about 80 bytes per reference pixel and view).
     chunk_views: int = 4
+    # r_max's unit when not relative: "scene" or "interval" (the scene's depth interval, resolved per scene)
+    unit: str = "scene"
 
     def __post_init__(self) -> None:
+        check_unit(self.unit, "consistency unit")
+        if self.relative and self.unit != "scene":
+            raise ValueError(
+                f"r_max is a fraction of the depth with relative: true; unit {self.unit!r} needs relative: false"
+            )
         for name in ("r_max", "pixel_max", "disparity_max"):
             value = getattr(self, name)
             if value is not None and not value > 0:
@@ -52,6 +115,10 @@ class ConsistencyParams:
             raise ValueError(f"min_confidence must be in [0, 1] or null, got {self.min_confidence}")
         if self.chunk_views < 1:
             raise ValueError(f"chunk_views must be >= 1, got {self.chunk_views}")
+
+    def for_scene(self, interval: float) -> Self:
+        """These parameters with ``r_max`` in scene units, for a scene whose depth interval is ``interval``."""
+        return _resolved(self, interval, "r_max")
 
 
 @dataclass(frozen=True)
@@ -68,9 +135,14 @@ class PoissonParams:
     # Open3D's threads: -1 every core of the machine, "per_rank" this process's share of its node's cores
     # (dist.cpus_per_rank: several ranks on a node each surface their own scenes at once)
     n_threads: int | str = -1
+    # remove the surface farther than this from every input point (null: off), in `unit`
     max_distance: float | None = None
+    # max_distance's unit: "scene" or "interval" (the scene's depth interval, resolved per scene); every other
+    # parameter is relative to the samples' bounding cube, so the surface of a scaled scene is the scaled surface
+    unit: str = "scene"
 
     def __post_init__(self) -> None:
+        check_unit(self.unit, "surface unit")
         if not 1 <= self.depth <= 16:
             raise ValueError(f"Poisson octree depth must be in 1..16, got {self.depth}")
         if not 0 <= self.density_quantile < 1:
@@ -80,6 +152,10 @@ class PoissonParams:
         counted = isinstance(self.n_threads, int) and (self.n_threads == -1 or self.n_threads >= 1)
         if self.n_threads != "per_rank" and not counted:
             raise ValueError(f"n_threads must be -1, a positive integer or 'per_rank', got {self.n_threads!r}")
+
+    def for_scene(self, interval: float) -> Self:
+        """These parameters with ``max_distance`` in scene units, for a scene whose depth interval is ``interval``."""
+        return _resolved(self, interval, "max_distance")
 
 
 @dataclass(frozen=True)
@@ -106,26 +182,43 @@ class Inference:
 @dataclass(frozen=True)
 class Fusion:
     """Options of the fusion stage: normals from ``knn`` neighbours; optional voxel averaging
-    (``voxel_size``, scene units: the views are then read one at a time, the memory is one view and the voxels)."""
+    (``voxel_size``, in ``unit``: the views are then read one at a time, the memory is one view and the voxels)."""
 
     knn: int = 20
     voxel_size: float | None = None
+    unit: str = "scene"  # voxel_size's: "scene" or "interval" (the scene's depth interval, resolved per scene)
+
+    def __post_init__(self) -> None:
+        check_unit(self.unit, "fusion unit")
+        if self.voxel_size is not None and self.voxel_size < 0:
+            raise ValueError(f"voxel_size must be positive, or 0 or null (off), got {self.voxel_size}")
+
+    def for_scene(self, interval: float) -> Self:
+        """These options with ``voxel_size`` in scene units, for a scene whose depth interval is ``interval``."""
+        return _resolved(self, interval, "voxel_size")
 
 
 @dataclass(frozen=True)
 class MeshLabelsParams:
     """The paper's labels (MLF): the filtered depths fused, meshed by Screened Poisson and the mesh ray-cast
     into every view. With ``spread`` each label carries a spread (scene units): the filtered depth's and the
-    mesh's distance from it where a filtered depth lies under the label, ``unchecked_spread`` elsewhere."""
+    mesh's distance from it where a filtered depth lies under the label, ``unchecked_spread`` (in ``unit``)
+    elsewhere."""
 
     spread: bool = False
     unchecked_spread: float | None = None
+    unit: str = "scene"  # unchecked_spread's: "scene" or "interval" (the scene's depth interval, resolved per scene)
 
     def __post_init__(self) -> None:
+        check_unit(self.unit, "labels unit")
         if self.spread and (self.unchecked_spread is None or not self.unchecked_spread > 0):
             raise ValueError(
-                f"mesh labels with a spread need unchecked_spread > 0 (scene units), got {self.unchecked_spread}"
+                f"mesh labels with a spread need unchecked_spread > 0 (unit: {self.unit}), got {self.unchecked_spread}"
             )
+
+    def for_scene(self, interval: float) -> Self:
+        """These parameters with ``unchecked_spread`` in scene units, for a scene of depth interval ``interval``."""
+        return _resolved(self, interval, "unchecked_spread")
 
 
 @dataclass(frozen=True)
@@ -197,10 +290,15 @@ class GeneratorConfig:
     noise_std: float = 0.01  # sensor noise, in [0, 1] intensity
     gt_point_spacing: float = 1.0  # voxel size of the evaluation point cloud
     obs_mask_resolution: float = 4.0
+    # photographs laid on every surface instead of the noise (files, or names in data/synthetic/photos/): a scene
+    # that no procedurally textured training scan resembles (the unseen test scene); world units a photo pixel
+    texture_photos: list[str] = field(default_factory=list)
+    photo_texture_scale: tuple[float, float] = (0.6, 1.5)
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(x) for x in self.image_size)
-        for name in ("elevation_deg", "n_objects", "object_size", "texture_scale"):
+        self.texture_photos = [str(p) for p in self.texture_photos]
+        for name in ("elevation_deg", "n_objects", "object_size", "texture_scale", "photo_texture_scale"):
             setattr(self, name, tuple(getattr(self, name)))
         self.train_scans, self.val_scans, self.test_scans = (
             [int(s) for s in x] for x in (self.train_scans, self.val_scans, self.test_scans)

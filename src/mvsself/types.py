@@ -28,10 +28,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TypedDict
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
-from torch import Tensor
+
+if TYPE_CHECKING:  # annotations only: the data contract and the file readers import without torch
+    from torch import Tensor
 
 
 @dataclass(frozen=True)

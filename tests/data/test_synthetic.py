@@ -162,3 +162,45 @@ def test_bad_generator_parameters():
         tiny_generator(train_scans=[1], test_scans=[1])
     with pytest.raises(ValueError, match="test_light"):
         tiny_generator(n_lights=2, test_light=5)
+
+
+def test_photo_texture_lays_the_photograph_on_a_plane_pixel_for_pixel_and_mirrors_past_its_edges():
+    from mvsself.data.synthetic.textures import PhotoTexture
+
+    rng = np.random.default_rng(0)
+    photo = rng.random((5, 7, 3)).astype(np.float32)
+    texture = PhotoTexture(photo, scale=2.0, offset=np.zeros(3), angle=0.0)
+    up = np.tile([0.0, 0.0, 1.0], (3, 1))
+    # a ground point (x, y, 0) looks at the xy plane: pixel (u, v) = (x, -y) / scale
+    points = np.array([[2.0 * 3, -2.0 * 4, 0.0], [2.0 * 2.5, -2.0 * 1, 0.0], [2.0 * 8, -2.0 * 1, 0.0]])
+    albedo = texture.albedo(points, up)
+    np.testing.assert_allclose(albedo[0], photo[4, 3], atol=1e-6)
+    np.testing.assert_allclose(albedo[1], 0.5 * (photo[1, 2] + photo[1, 3]), atol=1e-6)
+    np.testing.assert_allclose(albedo[2], photo[1, 4], atol=1e-6)  # u = 8 mirrors to 2 * 6 - 8 = 4
+    # a wall facing +x looks at the yz plane
+    wall = texture.albedo(np.array([[9.0, 2.0 * 3, -2.0 * 2]]), np.array([[1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(wall[0], photo[2, 3], atol=1e-6)
+
+
+def test_photographs_change_the_textures_and_nothing_else(tmp_path):
+    from mvsself.io import read_image, read_mask
+
+    cfg = tiny_generator(train_scans=[], val_scans=[], n_lights=1, test_light=0)
+    generate_dataset(tmp_path / "noise", cfg, progress=False)
+    cfg.texture_photos = ["dtu_scan24_a.jpg", "dtu_scan24_b.jpg"]
+    generate_dataset(tmp_path / "photos", cfg, progress=False)
+    scan = "test/scan2"
+    for v in range(cfg.n_views):
+        depth = [mvsnet_read_pfm(tmp_path / root / scan / f"depths/{v:08d}.pfm") for root in ("noise", "photos")]
+        np.testing.assert_array_equal(depth[0], depth[1])
+        images = [read_image(tmp_path / root / scan / f"images/{v:08d}.png") for root in ("noise", "photos")]
+        assert np.abs(images[0] - images[1]).mean() > 0.05
+        mask = read_mask(tmp_path / "photos" / scan / f"masks/{v:08d}.png")
+        assert 0.02 < mask.mean() < 0.9 and not mask[depth[0] == 0].any()  # objects only: no sky, not the ground
+
+
+def test_a_missing_photograph_is_named_before_anything_is_written(tmp_path):
+    cfg = tiny_generator(texture_photos=["no_such_photo.jpg"])
+    with pytest.raises(FileNotFoundError, match=r"no_such_photo\.jpg.*dtu_scan24_a\.jpg"):
+        generate_dataset(tmp_path / "d", cfg, progress=False)
+    assert not (tmp_path / "d" / "test").exists()

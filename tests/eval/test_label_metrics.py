@@ -32,3 +32,15 @@ def test_label_quality_counts_coverage_everywhere_and_errors_on_the_shared_pixel
     assert without_model["abs_err"] == pytest.approx((1 + 0 + 4) / 3)  # pixel (0, 1) too
     assert not any(key.startswith("model_") for key in without_model)
     assert label_quality([LabelledView(label_b)], thresholds=(2.0,)) == {"coverage": 0.25}
+
+
+def test_label_quality_splits_the_errors_at_the_truth_s_depth_edges(tmp_path):
+    gt = np.full((8, 16), 100.0)
+    gt[:, 8:] = 200.0  # a jump between columns 7 and 8: columns 5-10 lie within 2 pixels of it
+    near = np.zeros_like(gt, bool)
+    near[:, 5:11] = True
+    label = np.where(near, gt - 3.0, gt + 1.0)
+    quality = label_quality([LabelledView(_pfm(tmp_path / "l.pfm", label), _pfm(tmp_path / "g.pfm", gt))], (2.0,))
+    assert quality["edges/median_bias"] == -3.0 and quality["edges/within_2"] == 0.0
+    assert quality["interior/median_bias"] == 1.0 and quality["interior/abs_err"] == 1.0
+    assert quality["abs_err"] == pytest.approx((6 * 3 + 10 * 1) / 16)

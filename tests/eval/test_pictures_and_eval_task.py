@@ -70,10 +70,14 @@ def test_eval_task_scores_a_checkpoint_and_writes_maps_clouds_and_report(tiny_sy
     assert "| eval |" in report and "## Without ground truth" in report and "scan2_cloud_00000000.png" in report
     assert "## Depth maps" in report and "(eval/maps/scan2/00000000_depth.png)" in report
     assert "Pseudo labels per round" not in report  # no round was made: no empty table
+    # the unseen scene (eval.unseen): the generator's geometry with photographs as textures, scored as the test scans
+    assert saved["unseen/test/depth/abs_err"] > 0 and "unseen/pcd/overall" in saved
+    assert "unseen/test/regions/objects/median_bias" in saved and "## Unseen scene" in report
+    assert (run_dir / "eval" / "unseen" / "scan11.ply").is_file()
 
 
 def test_eval_shift_moves_every_test_depth_by_the_scans_one_shift(tiny_synthetic, tmp_path):
-    plain = run_task(_eval_config(tiny_synthetic, tmp_path), tmp_path / "plain")
+    plain = run_task(_eval_config(tiny_synthetic, tmp_path, "eval.shift=false"), tmp_path / "plain")
     shifted = run_task(_eval_config(tiny_synthetic, tmp_path, "eval.shift=true"), tmp_path / "shifted")
     delta = shifted["test/scan2/gt_free/shift"]
     assert "test/scan2/gt_free/shift" not in plain and delta != 0 and shifted["gt_free/shift"] == delta

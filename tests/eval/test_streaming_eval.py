@@ -70,7 +70,7 @@ def _peak_views_held(cfg, datamodule, every, scans, out_dir, monkeypatch):
 
 
 def test_evaluating_more_scans_holds_no_more_views_at_once(three_test_scans, tmp_path, monkeypatch):
-    cfg, datamodule = _setup(three_test_scans)
+    cfg, datamodule = _setup(three_test_scans, "eval.shift=false")  # the shift holds a shifted copy of a scan too
     n_views, every = three_test_scans[1].n_views, datamodule.scenes("test")
     one, results_one, _ = _peak_views_held(cfg, datamodule, every, 1, tmp_path / "one", monkeypatch)
     three, results_three, sums = _peak_views_held(cfg, datamodule, every, 3, tmp_path / "three", monkeypatch)
@@ -83,7 +83,7 @@ def test_evaluating_more_scans_holds_no_more_views_at_once(three_test_scans, tmp
 
 def test_fusion_and_the_gt_free_measures_run_on_the_models_device(three_test_scans, tmp_path, monkeypatch):
     """A model on the ``meta`` device (none of the code's defaults): every device argument must be its."""
-    cfg, datamodule = _setup(three_test_scans)
+    cfg, datamodule = _setup(three_test_scans, "eval.shift=false")  # the shift's search needs values
     every = datamodule.scenes("test")
     monkeypatch.setattr(datamodule, "scenes", lambda split: every[:1] if split == "test" else [])
     predictions = fusion.predict_depths(MidPlane(), datamodule.dataset("test"), 2, progress=False)

@@ -235,7 +235,7 @@ def test_label_configs_compose_and_a_loss_that_needs_a_spread_needs_labels_with_
             check_label_loss(cfg, labels.spread)
 
 
-def test_the_labels_shift_is_off_by_default_and_set_from_the_command_line():
+def test_the_labels_shift_is_on_by_default_and_set_from_the_command_line():
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
@@ -245,6 +245,7 @@ def test_the_labels_shift_is_off_by_default_and_set_from_the_command_line():
 
     with initialize_config_dir(str(CONF), version_base="1.3"):
         default = compose("config")
+        paper = compose("config", overrides=["pseudo/shift=none"])
         chosen = compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.max_shift=2"])
         with pytest.raises(Exception, match="window"):
             compose("config", overrides=["pseudo/shift=photometric", "pseudo.shift.window=five"])
@@ -252,7 +253,8 @@ def test_the_labels_shift_is_off_by_default_and_set_from_the_command_line():
         lri = ["pseudo/shift=photometric", "pseudo.callback.labeler.inference.image_set=train"]
         from_training_images = compose("config", overrides=lri)
         told = compose("config", overrides=[*lri, "pseudo.shift.image_set=hr"])
-    assert default.pseudo.shift is None and instantiate(default.pseudo.callback.labeler).shift is None
+    assert instantiate(default.pseudo.callback.labeler).shift == PhotometricShift()
+    assert paper.pseudo.shift is None and instantiate(paper.pseudo.callback.labeler).shift is None
     labeler = instantiate(chosen.pseudo.callback.labeler)
     assert labeler.shift == PhotometricShift(max_shift=2.0)
     assert labeler.shift.image_set == "hr"

@@ -9,6 +9,7 @@ defaults:
   - system: default
   - pseudo: default
   - eval: default
+  - photos: default
   - trainer: cpu
   - callbacks: default
   - logger: csv
@@ -18,7 +19,7 @@ defaults:
   - experiment: null
   - sweep: null
 
-# generate | train_unsup | self_train | pseudo | eval | pipeline | control | summary
+# generate | train_unsup | self_train | pseudo | eval | pipeline | control | summary | sfm | import_colmap
 task: pipeline
 seed: 1
 # A checkpoint to start from or evaluate (task=eval).
@@ -27,8 +28,11 @@ ckpt: null
 optimized_metric: null
 # A non-finite training loss: raise (stop, naming the batch) or skip (drop the batch, count it).
 on_nonfinite_loss: raise
-# Depth-error thresholds (scene units) of the depth/within_<t> metrics.
+# Depth-error thresholds of the depth/within_<t> metrics (and of the pseudo labels' quality), in
+# depth_thresholds_unit: scene (the data's own units, mm on DTU) or interval (the depth interval of the scenes'
+# cam files, for data in any units; docs/method.md, "Conventions").
 depth_thresholds: [2.0, 4.0, 8.0]
+depth_thresholds_unit: scene
 # task=control: from one initialisation, `steps` more unsupervised steps, one label round of `steps` and
 # `steps` on the ground truth, each scored (experiment=control_cpu; src/mvsself/tasks/control.py).
 control:

@@ -49,9 +49,15 @@ def _omegaconf_type(hint: Any) -> Any:
     return hint
 
 
+# the parameter class of each schema's ``_target_`` (tasks/preflight.py checks a node's values with it, without
+# importing the class it instantiates)
+PARAMS_OF_TARGET: dict[str, type] = {}
+
+
 def schema_of(params: type, target: str, name: str) -> type:
     """A structured-config dataclass ``name`` with ``params``' fields and defaults, typed for OmegaConf,
     after a ``_target_`` of ``target`` (the class that ``hydra.utils.instantiate`` builds from the node)."""
+    PARAMS_OF_TARGET[target] = params
     hints = typing.get_type_hints(params)
     fields: list[tuple] = [("_target_", str, field(default=target))]
     for f in dataclasses.fields(params):
@@ -84,6 +90,7 @@ class LabelerSchema:
 
     _target_: str = "mvsself.pseudo.PseudoLabeler"
     label_thresholds: list[float] = MISSING
+    label_thresholds_unit: str = "scene"  # "scene" or "interval" (the scenes' depth intervals)
     inference: InferenceSchema = MISSING
     consistency: ConsistencySchema | None = MISSING
     fusion: FusionSchema = MISSING
@@ -136,6 +143,38 @@ class PseudoSchema:
     callback: RoundsCallbackSchema = MISSING
 
 
+@dataclass
+class PhotosSchema:
+    """The ``photos`` group: ``task=sfm`` (a folder of photographs -> structure from motion -> one scene of the
+    MVSNet test layout) and ``task=import_colmap`` (an existing COLMAP model and its photographs -> the same).
+    Values and their meaning: conf/photos/default.yaml; the stages' parameters are
+    ``mvsself.photos.sfm.SfmParams`` and ``mvsself.photos.ImportParams`` (sizes in pixels, width then height)."""
+
+    images: str | None = MISSING
+    model: str | None = MISSING
+    out: str = MISSING
+    scene: str | None = MISSING
+    work_dir: str | None = MISSING
+    overwrite: bool = MISSING
+    matcher: str = MISSING
+    exhaustive_max_images: int = MISSING
+    sequential_overlap: int = MISSING
+    camera_model: str = MISSING
+    single_camera: bool = MISSING
+    refine_principal_point: bool = MISSING
+    principal_point_min_images: int = MISSING
+    max_features: int = MISSING
+    max_image_size: int = MISSING
+    num_threads: int = MISSING
+    seed: int = MISSING
+    image_size: list[int] | None = MISSING
+    max_side: int | None = MISSING
+    depth_num: int = MISSING
+    n_sources: int = MISSING
+    progress: bool = MISSING
+    verbose: bool = MISSING
+
+
 SCHEMAS = {
     "consistency": ConsistencySchema,
     "inference": InferenceSchema,
@@ -146,6 +185,7 @@ SCHEMAS = {
     "consistency_labels": ConsistencyLabelsSchema,
     "label_shift": LabelShiftSchema,
     "pseudo": PseudoSchema,
+    "photos": PhotosSchema,
 }
 
 

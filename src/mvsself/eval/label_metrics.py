@@ -11,6 +11,7 @@ import numpy as np
 
 from mvsself.data.transforms import resize_depth
 from mvsself.eval.depth_metrics import threshold_name
+from mvsself.eval.regions import depth_edges
 from mvsself.io import read_pfm
 
 
@@ -28,9 +29,11 @@ def label_quality(views: Iterable[LabelledView], thresholds: Sequence[float]) ->
     model depth, where one is given): mean absolute error ``abs_err``, median signed error ``median_bias``
     (below 0: nearer the camera) and the shares within ``thresholds`` (``within_2`` ...), of the labels and,
     prefixed ``model_``, of the model depths on the same pixels. Self-training can only help where the labels
-    beat the model."""
+    beat the model. The same by region, ``edges/...`` and ``interior/...`` (and ``model_edges/...``): within 2
+    pixels of a depth edge of the truth or not (:func:`~mvsself.eval.regions.depth_edges`)."""
     labelled = pixels = 0
     errors: dict[str, list[np.ndarray]] = {"label": [], "model": []}
+    by_region: dict[str, list[np.ndarray]] = {f"{n}{r}": [] for n in ("", "model_") for r in ("edges/", "interior/")}
     for view in views:
         label = read_pfm(view.label)
         labelled, pixels = labelled + int((label > 0).sum()), pixels + label.size
@@ -43,11 +46,17 @@ def label_quality(views: Iterable[LabelledView], thresholds: Sequence[float]) ->
             # block means of the model's depths: none where a block straddles an edge, compared nowhere
             estimates["model"] = resize_depth(read_pfm(view.model), size)
         compared = np.logical_and.reduce([gt > 0, *(estimate > 0 for estimate in estimates.values())])
+        edges = depth_edges(gt)
         for name, estimate in estimates.items():
             errors[name].append((estimate[compared] - gt[compared]).astype(np.float64))
+            prefix = "" if name == "label" else "model_"
+            for region, where in (("edges/", edges), ("interior/", ~edges)):
+                by_region[prefix + region].append((estimate - gt)[compared & where].astype(np.float64))
     out = {"coverage": labelled / max(pixels, 1)}
     out.update(_error_summary(errors["label"], thresholds, prefix=""))
     out.update(_error_summary(errors["model"], thresholds, prefix="model_"))
+    for prefix, signed in by_region.items():
+        out.update(_error_summary(signed, thresholds, prefix=prefix))
     return out
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mvsself.eval.depth_metrics import threshold_name
 from mvsself.eval.figures import picture_grid, save_figure, stage_figure
+from mvsself.eval.regions import REGIONS
 from mvsself.io import atomic_write, read_image
 
 
@@ -67,6 +68,74 @@ def _gt_free_table(metrics: dict, stages: Sequence[str]) -> list[str]:
     return lines + _table(["stage", *(GT_FREE[k][0] for k in present)], rows)
 
 
+# What self-training must do to count as helping (issue #33): against the initialisation, the held-out depth
+# error at most 0.80 of it, the test cloud's overall distance at most 0.95 of it, the f-score at the first
+# threshold at least its.
+HEADLINE_CRITERIA = {"depth/abs_err": 0.80, "pcd/overall": 0.95}
+
+
+def _headline(metrics: dict, stages: Sequence[str]) -> list[str]:
+    """One line per self-training stage: its held-out depth, cloud and f-score against the first stage's, and
+    whether each passes :data:`HEADLINE_CRITERIA`; nothing where the first stage has no such score."""
+    first, lines = stages[0] if stages else None, []
+    for stage in stages[1:]:
+        parts = []
+        for key, label in (("depth/abs_err", "held-out depth"), ("pcd/overall", "cloud overall")):
+            start, now = metrics.get(f"{first}/{key}"), metrics.get(f"{stage}/{key}")
+            if _finite(start) and _finite(now) and start > 0:
+                ratio, limit = now / start, HEADLINE_CRITERIA[key]
+                parts.append(f"{label} x{ratio:.2f} ({'passes' if ratio <= limit else 'fails'} <= {limit:.2f})")
+        start, now = metrics.get(f"{first}/pcd/fscore"), metrics.get(f"{stage}/pcd/fscore")
+        if _finite(start) and _finite(now):
+            verdict = "passes" if now >= start else "fails"
+            parts.append(f"f-score {100 * start:.1f} -> {100 * now:.1f} % ({verdict} >= {first})")
+        if parts:
+            lines.append(f"- **{stage} against {first}**: " + "; ".join(parts))
+    return ["", *lines] if lines else []
+
+
+def _finite(value) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
+def _regions_table(metrics: dict, stages: Sequence[str], prefix: str = "") -> list[str]:
+    """Per stage, the test views' depth error and median bias in each region of ``eval/regions.py``."""
+
+    def value(stage: str, region: str, what: str):
+        return metrics.get(f"{stage}/{prefix}test/regions/{region}/{what}")
+
+    present = [r for r in REGIONS if any(value(s, r, "abs_err") is not None for s in stages)]
+    if not present:
+        return []
+    rows = [[s, *(_fmt(value(s, r, w)) for r in present for w in ("abs_err", "median_bias"))] for s in stages]
+    shares = ", ".join(f"{r} {_fmt(value(stages[0], r, 'share'), True)}" for r in present)
+    header = ["stage", *(f"{r} {w}" for r in present for w in ("abs err", "bias"))]
+    intro = (
+        "The test views' depth by region (`eval/regions.py`): inside and outside the object masks, and within "
+        f"2 pixels of a depth edge of the truth or not; bias is the median of depth - truth. Shares: {shares}."
+    )
+    return ["", intro, "", *_table(header, rows)]
+
+
+def _unseen_table(metrics: dict, stages: Sequence[str]) -> list[str]:
+    """The scene that no training scan resembles (``eval.unseen``): depth, median bias and cloud per stage."""
+    keys = {"depth abs err": "test/depth/abs_err", "median bias": "test/depth/median_bias"}
+    keys |= {"within 2": "test/depth/within_2", "acc": "pcd/acc", "comp": "pcd/comp", "overall": "pcd/overall"}
+    keys |= {"f-score": "pcd/fscore"}
+    if not any(f"{s}/unseen/{k}" in metrics for s in stages for k in keys.values()):
+        return []
+    rows = [
+        [s, *(_fmt(metrics.get(f"{s}/unseen/{k}"), percent=k.endswith(("within_2", "fscore"))) for k in keys.values())]
+        for s in stages
+    ]
+    intro = (
+        "A scene that no training scan resembles (`eval.unseen`): the generator's geometry with photographs "
+        "as textures, rendered anti-aliased. Its test views' depth (bias: median of depth - truth) and fused cloud."
+    )
+    lines = ["", "## Unseen scene", "", intro, "", *_table(["stage", *keys], rows)]
+    return lines + _regions_table(metrics, stages, "unseen/")
+
+
 def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> list[str]:
     """One row per pseudo-label round; nothing for a run that made no round (``task=eval``)."""
     rows = []
@@ -77,6 +146,7 @@ def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> li
         row = [str(k), _fmt(m.get("kept_fraction"), True), f"{int(points):,}" if points is not None else "–"]
         row += [_fmt(m.get("coverage"), True), _fmt(m.get("abs_err")), _fmt(m.get("model_abs_err"))]
         row += [_fmt(m.get("median_bias")), _fmt(m.get("model_median_bias"))]
+        row += [_fmt(m.get("edges/median_bias")), _fmt(m.get("interior/median_bias"))]
         row += [_fmt(m.get("shift_mean"))] if shifted else []
         row += [_fmt(m.get(threshold_name(t)), True) for t in thresholds]
         row += [_fmt(m.get(f"model_{threshold_name(t)}"), True) for t in thresholds[:1]]
@@ -84,14 +154,15 @@ def _pseudo_table(metrics: dict, rounds: int, thresholds: Sequence[float]) -> li
     if not any(cell != "–" for row in rows for cell in row[1:]):
         return []
     header = ["round", "kept by filter", "fused points", "coverage", "label abs err", "model abs err"]
-    header += ["label bias", "model bias"] + (["labels' shift"] if shifted else [])
+    header += ["label bias", "model bias", "label bias at edges", "inside"] + (["labels' shift"] if shifted else [])
     header += [f"within {t:g}" for t in thresholds] + [f"model within {t:g}" for t in thresholds[:1]]
     intro = (
         "Coverage of the training views and error against ground truth (never used for training); the model "
         "columns are the depths the round's labels were made from, on the same labelled pixels at the label "
         "size (block means of the high-resolution depths): self-training can only help where the labels beat "
         "them. Bias: the median of depth - truth (below 0, nearer the camera); a bias the labels share with the "
-        "model passes every consistency test; the labels' shift (`pseudo/shift=photometric`) is what was added to "
+        "model passes every consistency test; at edges: within 2 pixels of a depth edge of the truth, inside: "
+        "the rest; the labels' shift (`pseudo/shift=photometric`) is what was added to "
         "every label of a scan to take such a bias out, chosen by the photographs (mean over the scans)."
     )
     return ["", "## Pseudo labels per round", "", intro, "", *_table(header, rows)]
@@ -156,7 +227,7 @@ def write_pipeline_report(
     """``run_dir/report.md``; ``eval_dirs``: each stage's evaluation folder (default ``run_dir/eval/<stage>``)."""
     within = [threshold_name(t) for t in thresholds]
     fscores = sorted({k.split("/", 2)[2] for k in metrics if k.count("/") == 2 and "/pcd/fscore_" in k})
-    lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}"]
+    lines = [f"# Self-supervised CVP-MVSNet: {run_dir.name}", *_headline(metrics, stages)]
     header = ["stage", "depth abs err", "bias: mean", "median", *(f"within {t:g}" for t in thresholds)]
     header += ["test depth abs err", "test bias: median"]
     header += ["acc", "comp", "overall", *(f"f-score@{f.split('_', 1)[1]}" for f in fscores or ["fscore_"])]
@@ -175,6 +246,8 @@ def write_pipeline_report(
         lines += ["", "## Models per stage", "", "Held-out views (depth, scene units) and test scans (fused cloud: DTU"]
         lines += ["protocol, or Tanks and Temples where the scans have its ground truth). Bias: the mean and the"]
         lines += ["median of depth - truth; below 0, nearer the camera.", "", *_table(header, rows)]
+    lines += _regions_table(metrics, stages)
+    lines += _unseen_table(metrics, stages)
     lines += _gt_free_table(metrics, stages)
     lines += _pseudo_table(metrics, rounds, thresholds)
     if len(stages) > 1:

@@ -29,6 +29,7 @@ from mvsself import dist
 from mvsself.data.datamodules import MVSDataModule
 from mvsself.data.transforms import resize_camera
 from mvsself.eval.depth_metrics import threshold_name
+from mvsself.params import check_unit
 from mvsself.pseudo.layout import RoundLayout
 from mvsself.pseudo.runner import Stage, run_stage
 from mvsself.pseudo.stages import (
@@ -81,6 +82,9 @@ class PseudoLabeler:
     ``per_round`` sets fields of the parts round by round, a list of one value per round for each:
     ``{"consistency": {"r_max": [2.0, 1.0]}}`` checks round 1's depths within 2 scene units and round 2's
     within 1 (KD-MVS tightens its checks so); :meth:`for_round` gives the labeler of round ``k``.
+
+    ``label_thresholds`` (of the labels' quality against ground truth) are in ``label_thresholds_unit``: scene
+    units or the scenes' depth intervals (:class:`~mvsself.pseudo.stages.LabelStage`).
     """
 
     def __init__(
@@ -93,8 +97,11 @@ class PseudoLabeler:
         labels: LabelStrategy | None = None,
         per_round: Mapping[str, Mapping[str, Sequence]] | None = None,
         shift: PhotometricShift | None = None,
+        label_thresholds_unit: str = "scene",
     ) -> None:
+        check_unit(label_thresholds_unit, "label_thresholds_unit")
         self.inference, self.fusion, self.surface, self.shift = inference, fusion, surface, shift
+        self.label_thresholds_unit = label_thresholds_unit
         self.labels = MeshLabels() if labels is None else labels
         self.consistency: DepthFilter = KeepAll() if consistency is None else consistency
         self.label_thresholds = tuple(label_thresholds)
@@ -129,7 +136,9 @@ class PseudoLabeler:
         parts = dict(self._parts)
         for part, fields in self.per_round.items():
             parts[part] = dataclasses.replace(parts[part], **{name: values[k - 1] for name, values in fields.items()})
-        return PseudoLabeler(**parts, label_thresholds=self.label_thresholds)
+        return PseudoLabeler(
+            **parts, label_thresholds=self.label_thresholds, label_thresholds_unit=self.label_thresholds_unit
+        )
 
     def run(
         self,
@@ -182,6 +191,7 @@ class PseudoLabeler:
             self.label_thresholds,
             self.shift,
             device,
+            thresholds_unit=self.label_thresholds_unit,
         )
         return [infer, filtered, *self.labels.stages(parts)]
 

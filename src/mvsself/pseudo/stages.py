@@ -5,6 +5,11 @@ Poisson) -> labels (ray-cast into every view at training resolution). Each stage
 :class:`~mvsself.pseudo.runner.Stage` over the files of a :class:`~mvsself.pseudo.layout.RoundLayout`,
 run by :func:`~mvsself.pseudo.runner.run_stage`; every item's files are written atomically, so a
 killed round resumes where it stopped.
+
+A length given in the scene's depth intervals (a part's ``unit: interval``: the filter's ``r_max``, the fusion's
+voxel, the surface's ``max_distance``, the labels' ``unchecked_spread`` and quality thresholds) is turned into
+scene units for each scene as its stage runs (:func:`scene_depth_interval`), so a scene in any units gets the
+same labels in its units.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import torch
 
 from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path, view_image
 from mvsself.data.transforms import resize_depth, resize_image, resize_spread
+from mvsself.eval.depth_metrics import named_as_given, threshold_scale
 from mvsself.eval.label_metrics import LabelledView, label_quality
 from mvsself.io import (
     atomic_write,
@@ -37,7 +43,7 @@ from mvsself.io import (
     write_ply,
 )
 from mvsself.models.batch import predict_views
-from mvsself.params import Fusion, Inference
+from mvsself.params import Fusion, Inference, check_unit, in_scene_units, scene_interval
 from mvsself.pseudo.layout import RoundLayout
 from mvsself.pseudo.runner import Stage, unwritten
 from mvsself.recon.filter import DepthMaps, FusedView, Pairs
@@ -59,6 +65,8 @@ class DepthFilter(Protocol):
 
     def neighbours(self, pairs: Pairs, view: int, available) -> list[int]: ...
 
+    def for_scene(self, interval: float) -> DepthFilter: ...
+
     def fuse_scene(
         self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Sequence[int] | None = None
     ) -> dict[int, FusedView]: ...
@@ -75,6 +83,9 @@ class KeepAll:
     def neighbours(self, pairs: Pairs, view: int, available) -> list[int]:
         return []
 
+    def for_scene(self, interval: float) -> KeepAll:
+        return self
+
     def fuse_scene(
         self, maps: DepthMaps, pairs: Pairs, device: torch.device | str = "cpu", views: Sequence[int] | None = None
     ) -> dict[int, FusedView]:
@@ -88,6 +99,28 @@ class LabelSource(StrEnum):
     MESH = "mesh"  # its surface ray-cast into each view (no surface or outside the depth range: no label)
     FILTERED = "filtered"  # without MLF: its filtered depths resampled to the training size
     PREVIOUS = "previous"  # MLF found no surface: the previous round's labels, else none
+
+
+def scene_depth_interval(scene: Scene) -> float:
+    """The unit of a scene's lengths given in intervals: the median depth interval of its views' cam files."""
+    return scene_interval(scene.views[v].camera for v in sorted(scene.pairs))
+
+
+def for_scene(part, scene: Scene):
+    """``part`` (a filter, fusion or surface) with its lengths in ``scene``'s own units: as it is where they
+    are given in scene units, else resolved by the scene's depth interval."""
+    if getattr(part, "unit", "scene") == "scene":
+        return part
+    return part.for_scene(scene_depth_interval(scene))
+
+
+def manifest_params(part) -> dict:
+    """A part's fields as a stage's manifest parameters: ``unit`` only where it is not the default "scene", so
+    the rounds made before lengths had units keep their fingerprints."""
+    params = asdict(part)
+    if params.get("unit") == "scene":
+        del params["unit"]
+    return params
 
 
 def weights_fingerprint(net: torch.nn.Module) -> str:
@@ -171,7 +204,7 @@ class FilterStage(Stage[tuple[int, int | None], None]):
 
     def params(self) -> dict:
         # a key only when on: the rounds made before spreads existed keep their fingerprints
-        return {**asdict(self.consistency), **({"spread": True} if self.spread else {})}
+        return {**manifest_params(self.consistency), **({"spread": True} if self.spread else {})}
 
     def inputs(self) -> dict:
         return {"infer": self.infer.fingerprint}
@@ -213,7 +246,8 @@ class FilterStage(Stage[tuple[int, int | None], None]):
             files = self.layout.inferred(scene.name, v)
             depth, confidence, camera = read_pfm(files.depth), read_pfm(files.confidence), read_cam_file(files.camera)
             maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
-        fused = self.consistency.fuse_scene(maps, scene.pairs, self.device, every if unique else todo)
+        check = for_scene(self.consistency, scene)
+        fused = check.fuse_scene(maps, scene.pairs, self.device, every if unique else todo)
         for v in todo:
             if self.spread:
                 write_pfm(self.layout.filtered_spread(scene.name, v), fused[v].spread)
@@ -244,7 +278,7 @@ class FuseStage(Stage[Scene, None]):
     filter: FilterStage
 
     def params(self) -> dict:
-        return asdict(self.fusion)
+        return manifest_params(self.fusion)
 
     def inputs(self) -> dict:
         return {"filter": self.filter.fingerprint}
@@ -256,6 +290,8 @@ class FuseStage(Stage[Scene, None]):
         return [self.layout.cloud(scene.name)]
 
     def run_item(self, scene: Scene) -> None:
+        fusion = for_scene(self.fusion, scene)
+
         def views():
             for v in sorted(scene.pairs):
                 depth = read_pfm(self.layout.filtered(scene.name, v))
@@ -264,9 +300,7 @@ class FuseStage(Stage[Scene, None]):
                 image = resize_image(read_image(images[self.light]), (depth.shape[1], depth.shape[0]))
                 yield view_points(depth, depth > 0, camera.K, camera.cam_T_world, image)
 
-        write_ply(
-            self.layout.cloud(scene.name), fuse_points(views, knn=self.fusion.knn, voxel_size=self.fusion.voxel_size)
-        )
+        write_ply(self.layout.cloud(scene.name), fuse_points(views, knn=fusion.knn, voxel_size=fusion.voxel_size))
 
     def summarise(self, results: list[None]) -> dict:
         return {"points": sum(ply_vertex_count(self.layout.cloud(scene.name)) for scene in self.scenes)}
@@ -286,7 +320,7 @@ class SurfaceStage(Stage[Scene, dict]):
     fuse: FuseStage
 
     def params(self) -> dict:
-        return asdict(self.surface)
+        return manifest_params(self.surface)
 
     def inputs(self) -> dict:
         return {"fuse": self.fuse.fingerprint}
@@ -300,7 +334,7 @@ class SurfaceStage(Stage[Scene, dict]):
     def run_item(self, scene: Scene) -> dict:
         """``{}``, or ``{scene name: why}`` for a skipped scene (no mesh: it is tried again on a rerun)."""
         try:
-            mesh = self.surface(read_ply(self.layout.cloud(scene.name)))
+            mesh = for_scene(self.surface, scene)(read_ply(self.layout.cloud(scene.name)))
         except EmptyCloudError as error:
             log.warning("%s: no surface (%s); this scene keeps its previous labels", scene.name, error)
             return {scene.name: str(error)}
@@ -320,7 +354,10 @@ class LabelStage(Stage[Scene, None]):
     With ``spread`` each label has a spread too (scene units): a filtered depth's is the agreeing views'
     standard deviation (:class:`~mvsself.recon.filter.FusedView`); a surface's, where a filtered depth lies
     under it, that spread and the surface's distance from the depth added in quadrature, and
-    ``unchecked_spread`` where none does (the surface bridges a hole there, no view has checked it).
+    ``unchecked_spread`` (in ``spread_unit``) where none does (the surface bridges a hole there, no view has
+    checked it). The quality ``thresholds`` are in ``thresholds_unit``: with "interval", the depth interval of
+    all the round's cameras (their median; one scene's own for a round of one scene), the metrics named by the
+    thresholds as given.
     """
 
     name: ClassVar[str] = "render"
@@ -339,8 +376,12 @@ class LabelStage(Stage[Scene, None]):
     shift: PhotometricShift | None = None  # each scene's labels moved by the shift its photographs prefer
     light: int | None = None  # the images the shift is chosen on (the round's light)
     device: torch.device | str = "cpu"
+    spread_unit: str = "scene"  # unchecked_spread's: "scene" or "interval"
+    thresholds_unit: str = "scene"  # the quality thresholds': "scene" or "interval"
 
     def __post_init__(self) -> None:
+        check_unit(self.spread_unit, "unchecked_spread's unit")
+        check_unit(self.thresholds_unit, "the label thresholds' unit")
         if self.shift is not None and self.light is None:
             raise ValueError("labels with a photometric shift need the round's light (LabelStage(light=...))")
         if self.spread and not self.filter.spread:
@@ -358,6 +399,8 @@ class LabelStage(Stage[Scene, None]):
 
     def params(self) -> dict:
         spread = {"spread": True, "unchecked_spread": self.unchecked_spread} if self.spread else {}
+        if self.spread and self.spread_unit != "scene":  # a key only when not the default: older rounds' fingerprints
+            spread["unit"] = self.spread_unit
         shift = {"shift": {**asdict(self.shift), "light": self.light}} if self.shift is not None else {}
         return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift}
 
@@ -447,9 +490,16 @@ class LabelStage(Stage[Scene, None]):
         if not self.mlf:
             return checked
         under = (label > 0) & (checked_depth > 0)
-        spread = np.where(label > 0, np.float32(self.unchecked_spread), 0)
+        spread = np.where(label > 0, np.float32(self._unchecked_spread(scene)), 0)
         spread[under] = np.hypot(checked[under], label[under] - checked_depth[under])
         return spread.astype(np.float32)
+
+    def _unchecked_spread(self, scene: str) -> float | None:
+        """``unchecked_spread`` in the scene units of ``scene``."""
+        if self.spread_unit == "scene":
+            return self.unchecked_spread
+        interval = scene_depth_interval(next(s for s in self.scenes if s.name == scene))
+        return in_scene_units(self.unchecked_spread, self.spread_unit, interval)
 
     def _keep_previous(self, scene: str, view: int, shape: tuple[int, int]) -> None:
         """The previous round's label (and spread), else none; a previous label without a spread gets
@@ -463,13 +513,22 @@ class LabelStage(Stage[Scene, None]):
                 spread = read_pfm(previous_spread)
             else:
                 labelled = read_pfm(previous) > 0 if kept else np.zeros(shape, bool)
-                spread = np.where(labelled, np.float32(self.unchecked_spread or 0), 0).astype(np.float32)
+                spread = np.where(labelled, np.float32(self._unchecked_spread(scene) or 0), 0).astype(np.float32)
             write_pfm(self.layout.label_spread(scene, view), spread)
         if kept:
             with atomic_write(self.layout.label(scene, view)) as f:
                 f.write(previous.read_bytes())
         else:
             write_pfm(self.layout.label(scene, view), np.zeros(shape, np.float32))
+
+    def _quality(self, views: list[LabelledView]) -> dict[str, float]:
+        """:func:`~mvsself.eval.label_metrics.label_quality` at the thresholds in scene units, its entries named
+        by the thresholds as given (``within_2``: within 2 depth intervals with ``thresholds_unit`` "interval")."""
+        if self.thresholds_unit == "scene" or not self.thresholds:
+            return label_quality(views, self.thresholds)
+        scale = threshold_scale(self.thresholds_unit, self.scenes)
+        resolved = [t * scale for t in self.thresholds]
+        return named_as_given(label_quality(views, resolved), resolved, self.thresholds)
 
     def summarise(self, results: list[None]) -> dict:
         """Over every scene once all are labelled, in one order: the same sums however the work was shared."""
@@ -479,7 +538,7 @@ class LabelStage(Stage[Scene, None]):
             for v in sorted(s.pairs)
         ]
         sources = {s.name: self.source(s).value for s in self.scenes}
-        summary = {"sources": sources, **label_quality(views, self.thresholds)}
+        summary = {"sources": sources, **self._quality(views)}
         if self.shift is not None:
             chosen = {
                 s.name: json.loads(self.layout.label_shift(s.name).read_text())["shift"]

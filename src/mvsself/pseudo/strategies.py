@@ -44,6 +44,7 @@ class RoundParts:
     thresholds: tuple[float, ...]  # of the label quality
     shift: PhotometricShift | None = None  # the labels' per-scene shift (None: as made)
     device: torch.device | str = "cpu"
+    thresholds_unit: str = "scene"  # of the label quality's thresholds: "scene" or "interval"
 
 
 class LabelStrategy(ABC):
@@ -68,6 +69,7 @@ class LabelStrategy(ABC):
             shift=parts.shift,
             light=parts.light,
             device=parts.device,
+            thresholds_unit=parts.thresholds_unit,
         )
 
 
@@ -75,7 +77,8 @@ class MeshLabels(MeshLabelsParams, LabelStrategy):
     """The paper's labels; with the labeler's ``surface`` off (the MLF ablation), the filtered depths."""
 
     def stages(self, parts: RoundParts) -> list[Stage]:
-        spread = {"spread": True, "unchecked_spread": self.unchecked_spread} if self.spread else {}
+        spread = {"spread": True, "unchecked_spread": self.unchecked_spread, "spread_unit": self.unit}
+        spread = spread if self.spread else {}
         if parts.surface is None:
             return [self._labels(parts, parts.filter, **({"spread": True} if self.spread else {}))]
         fuse = FuseStage(parts.layout, parts.scenes, parts.fusion, parts.image_set, parts.light, parts.filter)

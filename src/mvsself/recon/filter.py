@@ -6,7 +6,9 @@ whose depth there, brought back into view ``i``, has z-depth ``d_ji(x)`` and lan
 ``x'``). View ``j`` *agrees* when every test that is switched on passes:
 
 * ``r_max`` (paper sec. 3.3): the depth re-projection error ``|D_i(x) - d_ji(x)| <= r_max``, in
-  scene units, or a fraction of ``D_i(x)`` with ``relative=True`` (scenes without metric units);
+  scene units, or a fraction of ``D_i(x)`` with ``relative=True`` (scenes without metric units), or with
+  ``unit="interval"`` in the scene's depth intervals (:meth:`~mvsself.params.ConsistencyParams.for_scene` gives
+  the filter of a scene, in its scene units: the filter checks nothing in intervals itself);
 * ``pixel_max`` (MVSNet's fusion: 1 px): the pixel re-projection distance ``|x - x'| <= pixel_max``;
 * ``disparity_max`` (fusibile, used by the reference CVP-MVSNet: 0.13 px): the disparity
   difference ``f b |1 / D_i(x) - 1 / d_ji(x)| <= disparity_max`` with ``f`` the reference focal
@@ -84,6 +86,8 @@ class ConsistencyFilter(ConsistencyParams):
 
         Returns ``agree`` ``(N, H, W)`` bool, ``d_ji`` ``(N, H, W)`` and ``x_j`` ``(N, H, W, 2)``.
         """
+        if self.unit != "scene":
+            raise ValueError(f"r_max is in {self.unit} units: check with this filter's for_scene(interval)")
         agree, depth_back, uv_src = [], [], []
         center_ref = camera_centers(ref_T_world)
         for s in range(0, depth_src.shape[0], self.chunk_views):

@@ -5,7 +5,10 @@ support them) is below the ``density_quantile`` of all densities are trimmed wit
 triangles, which removes the surface Poisson invents far from the data (the reference
 pipeline trimmed the lowest 5 %). ``max_distance`` (scene units, off by default) also removes
 every vertex farther than that from the nearest input point: the sheets Poisson stretches across
-holes and around the scene, which density alone leaves in where many points are near.
+holes and around the scene, which density alone leaves in where many points are near. Given in the
+scene's depth intervals (``unit="interval"``), :meth:`~mvsself.params.PoissonParams.for_scene` gives a
+scene's surface in its scene units. Every other parameter is relative to the samples' bounding cube
+(Poisson solves in a unit cube), so a scene scaled by ``s`` gets its surface scaled by ``s``.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ class PoissonSurface(PoissonParams):
         return cpus_per_rank() if self.n_threads == "per_rank" else int(self.n_threads)
 
     def __call__(self, cloud: PointCloud) -> Mesh:
+        if self.unit != "scene":
+            raise ValueError(f"max_distance is in {self.unit} units: surface with for_scene(interval)")
         if len(cloud.points) < self.min_points:
             raise EmptyCloudError(f"{len(cloud.points)} points, at least {self.min_points} needed for a surface")
         if cloud.normals is None:

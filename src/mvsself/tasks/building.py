@@ -10,7 +10,7 @@ from pathlib import Path
 import hydra
 import lightning as L
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from mvsself.data import MVSDataModule
 from mvsself.models import load_weights
@@ -22,6 +22,19 @@ log = logging.getLogger(__name__)
 
 def build_datamodule(cfg: DictConfig) -> MVSDataModule:
     return hydra.utils.instantiate(cfg.data, _convert_="all")
+
+
+def build_unseen_datamodule(cfg: DictConfig) -> MVSDataModule | None:
+    """The test scans of ``eval.unseen``: the configured synthetic data's generator (its rig, sizes, lights and
+    loading) with photographs for textures, anti-aliased, in a folder of its own; ``None`` where ``eval.unseen``
+    names no scan or the data is not generated."""
+    if not cfg.eval.get("unseen") or not cfg.eval.unseen.scans or "generator" not in cfg.data:
+        return None
+    unseen = cfg.eval.unseen
+    generator = OmegaConf.to_container(cfg.data.generator, resolve=True)
+    generator |= {"train_scans": [], "val_scans": [], "test_scans": list(unseen.scans)}
+    generator |= {"texture_photos": list(unseen.texture_photos), "supersample": unseen.supersample}
+    return hydra.utils.instantiate(cfg.data, root=unseen.root, generator=generator, _convert_="all")
 
 
 def build_net(cfg: DictConfig, *, ckpt: str | Path | None) -> torch.nn.Module:

@@ -10,11 +10,11 @@ from pathlib import Path
 import hydra
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
 from mvsself import dist
 from mvsself.data import MVSDataModule, MVSDataset
-from mvsself.eval.depth_metrics import DepthMetrics, merged_depth_errors
+from mvsself.eval.depth_metrics import DepthMetrics, merged_depth_errors, named_as_given, threshold_scale
 from mvsself.eval.dtu import DTUGroundTruth, evaluate_dtu_cloud, load_dtu_ground_truth
 from mvsself.eval.fusion import ViewPrediction, fuse_predictions, predict_depths, shifted_views
 from mvsself.eval.gt_free import (
@@ -32,13 +32,15 @@ from mvsself.eval.pictures import (
     error_picture,
     side_by_side,
 )
+from mvsself.eval.regions import region_depth_errors
 from mvsself.eval.report import write_pipeline_report
 from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth, read_log_trajectory
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
 from mvsself.pseudo import inference_levels
+from mvsself.pseudo.stages import for_scene
 from mvsself.recon.filter import FusedView
-from mvsself.tasks.building import build_net
+from mvsself.tasks.building import build_net, build_unseen_datamodule
 from mvsself.tasks.held_out import evaluate_held_out
 from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import join_launch, prepare_data
@@ -124,12 +126,36 @@ def evaluate_model(
     DTU ground truth for later calls, up to ``eval.gt_cache_gib``.
     """
     gt_cache = {} if gt_cache is None else gt_cache
-    metrics = evaluate_held_out(cfg, net, datamodule, f"{name}: held-out depth")  # net ready for the test scans too
+    metrics = held_out_depth(cfg, net, datamodule, f"{name}: held-out depth")  # net ready for the test scans too
     if not datamodule.scenes("test"):
         return metrics
     parts = dist.gather(lambda: _score_my_scans(cfg, net, datamodule, out_dir, name, gt_cache))
     results = [result for scans, _ in parts for result in scans]
-    return metrics | aggregate_scans(results, [sums for _, sums in parts], cfg.depth_thresholds)
+    scale = depth_threshold_scale(cfg, datamodule.scenes("test"))
+    return metrics | aggregate_scans(results, [sums for _, sums in parts], cfg.depth_thresholds, scale)
+
+
+def depth_threshold_scale(cfg: DictConfig, scenes: list[Scene]) -> float:
+    """Scene units per unit of ``depth_thresholds`` over ``scenes``: 1, or with ``depth_thresholds_unit:
+    interval`` their cameras' depth interval (:func:`~mvsself.eval.depth_metrics.threshold_scale`)."""
+    return threshold_scale(cfg.get("depth_thresholds_unit", "scene"), scenes)
+
+
+def held_out_depth(
+    cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, desc: str, trainer=None
+) -> dict[str, float]:
+    """:func:`~mvsself.tasks.held_out.evaluate_held_out` with ``depth_thresholds`` in ``depth_thresholds_unit``:
+    given in depth intervals, measured at their values in the held-out scenes' units and named as given."""
+    scenes = datamodule.scenes("val")
+    if cfg.get("depth_thresholds_unit", "scene") == "scene" or not scenes:
+        return evaluate_held_out(cfg, net, datamodule, desc, trainer)
+    scale = depth_threshold_scale(cfg, scenes)
+    resolved = [float(t) * scale for t in cfg.depth_thresholds]
+    in_scene_units = cfg.copy()
+    with open_dict(in_scene_units):
+        in_scene_units.depth_thresholds = resolved
+    metrics = evaluate_held_out(in_scene_units, net, datamodule, desc, trainer)
+    return named_as_given(metrics, resolved, cfg.depth_thresholds)
 
 
 def _score_my_scans(
@@ -144,7 +170,7 @@ def _score_my_scans(
     :func:`_evaluate_scan`) and the sums of the test views' depth errors."""
     dataset = datamodule.dataset("test", **({"image_size": cfg.eval.image_size} if cfg.eval.image_size else {}))
     n_levels = inference_levels(net, datamodule, dataset[0]["images"].shape[-1], cfg.eval.n_levels)
-    depth_metric = DepthMetrics(cfg.depth_thresholds)
+    depth_metric = DepthMetrics(cfg.depth_thresholds, depth_threshold_scale(cfg, datamodule.scenes("test")))
     results = [
         _predict_and_evaluate_scan(cfg, net, dataset, n_levels, scene, depth_metric, out_dir, name, gt_cache)
         for scene in dist.shard(datamodule.scenes("test"))
@@ -197,30 +223,39 @@ class ScanResult:
     gt_free: dict[str, float]
     scores: dict[str, float] | None = None
     ground_truth: str | None = None
+    regions: dict[str, float] | None = None  # the depth error by region (eval/regions.py), with true depths
 
     def metrics(self) -> dict[str, float]:
-        """The scan's own entries of a model's metrics: ``test/<scan>/gt_free/...`` and ``test/<scan>/<score>``
-        (``test/<scan>/pcd/...``, ``test/<scan>/tnt/...``)."""
+        """The scan's own entries of a model's metrics: ``test/<scan>/gt_free/...``, ``test/<scan>/<score>``
+        (``test/<scan>/pcd/...``, ``test/<scan>/tnt/...``) and ``test/<scan>/regions/...``."""
         out = {f"test/{self.scene}/gt_free/{k}": v for k, v in self.gt_free.items()}
+        out |= {f"test/{self.scene}/regions/{k}": v for k, v in (self.regions or {}).items()}
         return out | {f"test/{self.scene}/{k}": v for k, v in (self.scores or {}).items()}
 
 
-def aggregate_scans(results: list[ScanResult], depth_sums: list[dict], thresholds) -> dict[str, float]:
-    """The metrics of a model over all test scans from each scan's result and each rank's depth-error sums:
+def aggregate_scans(
+    results: list[ScanResult], depth_sums: list[dict], thresholds, scale: float = 1.0
+) -> dict[str, float]:
+    """The metrics of a model over all test scans from each scan's result and each rank's depth-error sums (their
+    thresholds in units of ``scale`` scene units, :func:`depth_threshold_scale`):
     ``test/depth/...`` (pooled over views), each scan's own (:meth:`ScanResult.metrics`), and the scores and
     ``gt_free/...`` measures as means over the scans that have them (counts ``*/n_*`` are not averaged)."""
     metrics: dict[str, float] = {}
     if any(sums["count"] > 0 for sums in depth_sums):
-        metrics.update({f"test/depth/{k}": v for k, v in merged_depth_errors(depth_sums, thresholds).items()})
+        merged = merged_depth_errors(depth_sums, thresholds, scale)
+        metrics.update({f"test/depth/{k}": v for k, v in merged.items()})
     for result in results:
         metrics |= result.metrics()
     scores = [result.scores for result in results if result.scores is not None]
     for key in sorted({k for s in scores for k in s}):
         if not key.startswith(("pcd/n_", "tnt/n_")):
             metrics[key] = float(np.nanmean([s.get(key, np.nan) for s in scores]))
-    gt_free = [result.gt_free for result in results]
-    for key in sorted({k for m in gt_free for k in m}):
-        metrics[f"gt_free/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in gt_free]))
+    for group, parts in (
+        ("gt_free", [r.gt_free for r in results]),
+        ("test/regions", [r.regions or {} for r in results]),
+    ):
+        for key in sorted({k for m in parts for k in m}):
+            metrics[f"{group}/{key}"] = float(np.nanmean([m.get(key, np.nan) for m in parts]))
     return metrics
 
 
@@ -237,19 +272,28 @@ def _evaluate_scan(
     """One test scan's maps, fused cloud and pictures written; its GT-free measures (with ``measured``, those
     taken before, e.g. the test-time shift) and its scores against the ground truth it has
     (:func:`cloud_scorer`). Fusion and the GT-free measures run on ``device``."""
-    write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds))
-    cloud, fused = fuse_predictions(views, scene.pairs, hydra.utils.instantiate(cfg.eval.consistency), device)
+    scale = depth_threshold_scale(cfg, [scene])
+    write_maps(out_dir / "maps" / scene.name, views, max(cfg.depth_thresholds) * scale)
+    consistency = for_scene(hydra.utils.instantiate(cfg.eval.consistency), scene)  # r_max in this scan's units
+    cloud, fused = fuse_predictions(views, scene.pairs, consistency, device)
     write_ply(out_dir / f"{scene.name}.ply", cloud)
     write_cloud_pictures(out_dir, scene.name, cloud, views, cfg.eval)
     masks = scene_masks(scene, views)
     measures = (measured or {}) | gt_free_measures(
         cloud, fused, views, scene.pairs, masks, cfg.eval.photo_sources, device
     )
+    truths = {v: view.gt_depth for v, view in views.items() if view.gt_depth is not None}
+    regions = None
+    if truths:
+        depths = {v: views[v].depth for v in truths}
+        resolved = [float(t) * scale for t in cfg.depth_thresholds]
+        regions = region_depth_errors(depths, truths, masks and {v: masks[v] for v in truths}, resolved)
+        regions = named_as_given(regions, resolved, cfg.depth_thresholds)
     scorer = cloud_scorer(scene.eval_gt)
     if scorer is None:
-        return ScanResult(scene.name, measures)
+        return ScanResult(scene.name, measures, regions=regions)
     scores = scorer.score(cloud.points, scene, cfg.eval, gt_cache, name)
-    return ScanResult(scene.name, measures, scores, scorer.kind)
+    return ScanResult(scene.name, measures, scores, scorer.kind, regions)
 
 
 @dataclass(frozen=True)
@@ -325,7 +369,8 @@ def cached_dtu_ground_truth(
 
 
 def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
-    """task=eval: the checkpoint ``ckpt`` over the held-out and test splits; ``report.md`` and pictures."""
+    """task=eval: the checkpoint ``ckpt`` over the held-out and test splits (and ``eval.unseen``'s scene, metrics
+    ``unseen/...``); ``report.md`` and pictures."""
     if not cfg.ckpt:
         raise ValueError("task=eval evaluates a checkpoint: give ckpt=PATH (a Lightning or weights file)")
     check_inputs(cfg, [cfg.ckpt], evaluation=True)
@@ -333,6 +378,11 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     join_launch(cfg)  # under torchrun: each process its share of the views and scans
     net = build_net(cfg, ckpt=cfg.ckpt)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
+    unseen = build_unseen_datamodule(cfg)
+    if unseen is not None:  # the scene that no training scan resembles (eval.unseen), as the pipeline scores it
+        prepare_data(cfg, {}, unseen)
+        scored = evaluate_model(cfg, net, unseen, run_dir / "eval" / "unseen", "eval (unseen)")
+        result |= {f"unseen/{k}": v for k, v in scored.items()}
     metrics.update(result)
     stage = {f"eval/{k}": v for k, v in result.items()}
     dist.on_rank_zero(

@@ -2,7 +2,10 @@
 from or scores (loadable, and weights of the configured network), its data (root, layout, scans) and the config
 values it reads late. Each check raises the error the work would raise later, naming the file, key or value
 (a missing or malformed file: ``FileNotFoundError`` or :class:`~mvsself.io.MVSFormatError`, which the command
-line reports without a traceback, exit code 2)."""
+line reports without a traceback, exit code 2).
+
+The cheap checks ran before, when the task was started (:mod:`mvsself.tasks.preflight`: named files that do not
+exist, data folders, config values); these are the thorough ones, that need the training code."""
 
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ from mvsself.models.checkpoint import checked_state_dict
 from mvsself.recon.shift import PhotometricShift
 from mvsself.systems.pseudo_supervised import check_synthesis
 from mvsself.tasks.building import build_datamodule
+from mvsself.tasks.preflight import check_test_shift
 from mvsself.types import Scene
 
 log = logging.getLogger(__name__)
@@ -70,21 +74,6 @@ def check_synthesis_term(cfg: DictConfig) -> None:
         check_synthesis(node.synthesis_weight, node.synthesis_where)
     except ValueError as error:
         raise ValueError(f"pseudo.synthesis: {error}") from None
-
-
-def check_test_shift(cfg: DictConfig) -> None:
-    """``eval.shift`` is a boolean and, when on, ``eval.shift_search`` has values the search takes: an evaluation
-    would otherwise stop at the first test scan, after the training and the held-out views."""
-    shift = cfg.eval.get("shift", False)
-    if not isinstance(shift, bool):
-        raise ValueError(f"eval.shift must be true or false, got {shift!r}")
-    if shift:
-        search = hydra.utils.instantiate(cfg.eval.shift_search)
-        if search.image_set != "hr":  # the schema's field, of the labels' shift
-            raise ValueError(
-                f"eval.shift_search.image_set={search.image_set!r} is not used: the test views' own images are "
-                "matched (eval.image_size sets their size)"
-            )
 
 
 def check_checkpoint(cfg: DictConfig, path: str | Path) -> None:

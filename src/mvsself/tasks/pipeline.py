@@ -26,6 +26,7 @@ from mvsself.io import atomic_write
 from mvsself.models import load_weights
 from mvsself.models.checkpoint import weights_path
 from mvsself.pseudo.labeler import weights_fingerprint
+from mvsself.tasks.building import build_unseen_datamodule
 from mvsself.tasks.evaluate import evaluate_model
 from mvsself.tasks.inputs import check_inputs
 from mvsself.tasks.launching import prepare_data
@@ -66,32 +67,53 @@ def pipeline(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     dist.on_rank_zero(report)
 
 
-NOT_RESULTS = ("num_workers", "gt_cache_gib")
+NOT_RESULTS = ("num_workers", "gt_cache_gib", "unseen")  # the unseen scene: its own identity
 
 
 def evaluate_stages(cfg: DictConfig, stages: dict[str, Path], run_dir: Path, metrics: dict) -> None:
     """Every stage's weights scored into ``run_dir/eval/<stage>`` (:func:`evaluate_stage`), metrics prefixed by
-    the stage's name, and ``time/eval_s``; the test scans' ground truth is loaded once for all of them."""
+    the stage's name, and ``time/eval_s``; the test scans' ground truth is loaded once for all of them. Where
+    ``eval.unseen`` names a scene (:func:`~mvsself.tasks.building.build_unseen_datamodule`), each stage is also
+    scored on it, into ``eval/<stage>/unseen``, metrics ``<stage>/unseen/...``, and ``time/eval_unseen_s``."""
     start = time.perf_counter()
     datamodule = prepare_data(cfg, {})
     gt_cache: dict = {}
+    nets = {}
     for name, path in stages.items():
-        net = hydra.utils.instantiate(cfg.model)
-        load_weights(net, path)
-        result = evaluate_stage(cfg, net, datamodule, run_dir / "eval" / name, name, gt_cache)
+        nets[name] = hydra.utils.instantiate(cfg.model)
+        load_weights(nets[name], path)
+        result = evaluate_stage(cfg, nets[name], datamodule, run_dir / "eval" / name, name, gt_cache)
         metrics.update({f"{name}/{k}": v for k, v in result.items()})
     metrics["time/eval_s"] = time.perf_counter() - start
+    unseen = build_unseen_datamodule(cfg)
+    if unseen is None:
+        return
+    start = time.perf_counter()
+    prepare_data(cfg, {}, unseen)
+    for name, net in nets.items():
+        out_dir = run_dir / "eval" / name / "unseen"
+        result = evaluate_stage(cfg, net, unseen, out_dir, f"{name} (unseen)", gt_cache, cfg.eval.unseen)
+        metrics.update({f"{name}/unseen/{k}": v for k, v in result.items()})
+    metrics["time/eval_unseen_s"] = time.perf_counter() - start
 
 
 def evaluate_stage(
-    cfg: DictConfig, net: torch.nn.Module, datamodule: MVSDataModule, out_dir: Path, name: str, gt_cache: dict
+    cfg: DictConfig,
+    net: torch.nn.Module,
+    datamodule: MVSDataModule,
+    out_dir: Path,
+    name: str,
+    gt_cache: dict,
+    scene: DictConfig | None = None,
 ) -> dict[str, float]:
     """``evaluate_model``, or the metrics ``out_dir/metrics.json`` kept from an evaluation of the same weights,
-    model, data and evaluation settings (a resumed or extended run does not evaluate a finished stage again)."""
+    model, data and evaluation settings (a resumed or extended run does not evaluate a finished stage again);
+    ``scene``: what the data module holds beyond ``cfg.data`` (``eval.unseen``'s scene)."""
     identity = {
         "weights": weights_fingerprint(net),
         "model": OmegaConf.to_container(cfg.model, resolve=True),
         "data": OmegaConf.to_container(cfg.data, resolve=True),
+        **({"scene": OmegaConf.to_container(scene, resolve=True)} if scene is not None else {}),
         # without the settings that cannot change a result (loading processes, the ground truth's cache)
         "eval": {k: v for k, v in OmegaConf.to_container(cfg.eval, resolve=True).items() if k not in NOT_RESULTS},
         "depth_thresholds": list(cfg.depth_thresholds),

@@ -1,20 +1,25 @@
 """Dispatch a task by name inside its run folder, and always leave ``metrics.json`` behind.
 
 Importing this module imports neither torch nor Lightning, so that the command line's ``--help`` and ``--cfg``
-answer at once: a task's module, and the libraries it needs with it, is imported when :func:`run_task` runs it.
+answer at once: a task's module, and the libraries it needs with it, is imported when :func:`run_task` runs it,
+after the task's cheap checks (:mod:`mvsself.tasks.preflight`), so that a bad input answers at once too.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import logging
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
+
+from mvsself.tasks.preflight import preflight
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +36,8 @@ TASKS: dict[str, str] = {
     "summary": "mvsself.tasks.summary:summary",
     "pipeline": "mvsself.tasks.pipeline:pipeline",
     "control": "mvsself.tasks.control:control",
+    "sfm": "mvsself.tasks.photos:sfm",
+    "import_colmap": "mvsself.tasks.photos:import_colmap",
 }
 
 
@@ -44,13 +51,35 @@ def task_function(name: str) -> Task:
 
 def write_metrics(run_dir: Path, metrics: dict) -> Path:
     """``metrics.json``: one flat object of final values (non-finite numbers become null)."""
-    from mvsself.io import atomic_write
-
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in sorted(metrics.items())}
     path = run_dir / "metrics.json"
-    with atomic_write(path, "w") as f:
+    with _atomic().atomic_write(path, "w") as f:
         json.dump(clean, f, indent=2)
     return path
+
+
+def _atomic():
+    """:mod:`mvsself.io.atomic` (the atomic writes and the run folder's lock; the standard library only), loaded
+    from its file without the rest of the io package, whose readers bring torch: a refused run records its error
+    at once. Registered under its own name, so the io package takes this same module when it is imported."""
+    name = "mvsself.io.atomic"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "io" / "atomic.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def record_refusal(cfg: DictConfig, run_dir: Path, error: BaseException, seconds: float) -> None:
+    """What a run refused by its preflight leaves, as every run does: ``config.yaml`` and ``metrics.json`` with
+    the error, under the folder's lock. A folder that another process holds or that cannot be written is named
+    instead (:func:`~mvsself.io.exclusive_lock`'s errors, as for a run that starts)."""
+    atomic = _atomic()
+    with atomic.exclusive_lock(run_dir / ".mvsself.lock", f"writing to {run_dir}"):
+        with atomic.atomic_write(run_dir / "config.yaml", "w") as f:
+            f.write(OmegaConf.to_yaml(cfg, resolve=True))
+        write_metrics(run_dir, {"error": f"{type(error).__name__}: {error}", f"time/{cfg.task}_s": seconds})
 
 
 def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
@@ -58,18 +87,28 @@ def run_task(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
     Tasks add their final values to a shared ``metrics`` dict as they go, so a task that
     fails part-way still leaves what it measured (and the composed config) in its folder.
+    The task's cheap checks (:func:`~mvsself.tasks.preflight.preflight`) run first, before its module and the
+    libraries it needs are imported: a refused run leaves its config and the error as well.
     """
-    task = task_function(cfg.task)
-    from mvsself import dist
-    from mvsself.io import exclusive_lock
-
-    check_config(cfg)
+    start = time.perf_counter()
+    if cfg.task not in TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; expected one of {sorted(TASKS)}")
     if run_dir is None:
         run_dir = Path(cfg.paths.output_dir)
     else:  # called from code (tests, notebooks): the folder replaces Hydra's
         run_dir = Path(run_dir)
         with open_dict(cfg):
             cfg.paths.output_dir = str(run_dir)
+    try:
+        preflight(cfg, run_dir)
+    except Exception as error:
+        record_refusal(cfg, run_dir, error, time.perf_counter() - start)
+        raise
+    task = task_function(cfg.task)
+    from mvsself import dist
+    from mvsself.io import exclusive_lock
+
+    check_config(cfg)
     finished = False
     try:
         if dist.launched_as_rank_zero():

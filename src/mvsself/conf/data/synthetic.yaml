@@ -37,6 +37,10 @@ generator:
   noise_std: 0.01
   gt_point_spacing: 1.0
   obs_mask_resolution: 4.0
+  # photographs as every surface's texture instead of the noise (files, or names in data/synthetic/photos/;
+  # eval.unseen's scene uses them) and the world units a photograph's pixel covers
+  texture_photos: []
+  photo_texture_scale: [0.6, 1.5]
 # Per split: lights (null = every light the data has) and the depth label (source views: base/loading).
 # Ground truth on val/test is only ever used for metrics, never for training.
 lights: {train: null, val: ["${data.generator.test_light}"], test: ["${data.generator.test_light}"]}

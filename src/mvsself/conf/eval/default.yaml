@@ -34,7 +34,8 @@ consistency:
 # (recon/shift.py, the labels' shift of pseudo/shift=photometric, here on the test views' own images, so its
 # image_set stays hr): a lean the whole scan shares passes the consistency filter above, not the photographs.
 # The depth metrics and maps are of the shifted depths; each scan's shift is test/<scan>/gt_free/shift.
-shift: false
+# On by default (docs/results.md "The method's effect by default"); eval.shift=false scores as the paper does.
+shift: true
 shift_search:
   max_shift: 1.0
   steps: 16
@@ -57,3 +58,13 @@ cloud_views: [0]
 cloud_radius: 1
 # Tanks and Temples scans with ground truth (data.eval_root): dTau (null = the scene's own).
 tanks_threshold: null
+# A scene that no training scan resembles, scored at every stage of the pipeline (and every arm of the control)
+# beside the test scans: the report's "unseen scene" rows. The configured synthetic data's own generator (its
+# rig, sizes and lights) with photographs laid on every surface instead of the noise (data/synthetic/photos/,
+# crops of DTU scan 24), rendered anti-aliased (supersample x supersample rays a high-resolution pixel), into a
+# folder of its own beside the data's. Only where the data is generated; scans: [] leaves it out.
+unseen:
+  scans: [11]
+  texture_photos: [dtu_scan24_a.jpg, dtu_scan24_b.jpg, dtu_scan24_c.jpg]
+  supersample: 2
+  root: ${data.root}_unseen

@@ -8,8 +8,9 @@ defaults:
   # conf/pseudo/labels/. Compare them: python run.py -m pseudo/labels=mesh,consistency,soft
   - labels: mesh
   # Whether each scene's labels are moved by the depth shift its photographs prefer (conf/pseudo/shift/):
-  # none (the paper's) or photometric. python run.py pseudo/shift=photometric
-  - shift: none
+  # photometric (the default: a lean the labels inherit is taken out, docs/results.md "The method's effect by
+  # default") or none (the paper's labels as made). python run.py pseudo/shift=none
+  - shift: photometric
 
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 # Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
@@ -37,12 +38,15 @@ lr: 2.5e-4
 synthesis:
   weight: 0.0
   where: unlabelled
-# Filtering (recon/filter.py): keep a depth seen consistently (depth re-projection error <= r_max: scene
-# units, or a fraction of the depth with relative: true) by more than n_min neighbour views
+# Filtering (recon/filter.py): keep a depth seen consistently (depth re-projection error <= r_max: in `unit`,
+# or a fraction of the depth with relative: true) by more than n_min neighbour views
 # (callback.labeler.consistency: null = filtering off).
 consistency:
   r_max: 2.0
   relative: false
+  # r_max's unit: scene (the data's own units, mm on DTU) or interval (the scene's depth interval: the median
+  # depth_interval of its cam files, for scenes in any units, e.g. structure from motion's; docs/method.md)
+  unit: scene
   n_min: 2
   n_neighbors: 10
   min_confidence: null
@@ -64,6 +68,7 @@ callback:
   progress: true
   labeler:
     label_thresholds: ${depth_thresholds}
+    label_thresholds_unit: ${depth_thresholds_unit}
     labels: ${pseudo.labels}
     per_round: ${pseudo.per_round}
     shift: ${pseudo.shift}
@@ -84,6 +89,7 @@ callback:
     fusion:
       knn: 20
       voxel_size: null
+      unit: scene  # voxel_size's: scene or interval (the scene's depth interval)
     # MLF: Screened Poisson on the fused points, rendered into every view (null = labels are
     # the filtered depths themselves).
     surface:
@@ -99,6 +105,7 @@ callback:
       # 3.82 mm) but cut coverage 86 -> 76 %, and the next model's held-out error was worse in both seeds tried
       # (7.48 -> 8.72, 5.76 -> 6.52 mm). Scenes without metric units need a value of their own.
       max_distance: null
+      unit: scene  # max_distance's: scene or interval (the scene's depth interval); the other values are relative
       # Open3D's multi-threaded Poisson builds a slightly different mesh every run; one thread makes
       # the labels (and so the whole pipeline) reproducible. -1: every core, faster, not reproducible.
       n_threads: 1

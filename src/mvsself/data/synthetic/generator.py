@@ -3,7 +3,8 @@
 For every scan: images under every lighting condition at training resolution and at
 ``hr_factor`` times that (for HRR), exact ground-truth depth from ray casting, and
 DTU-style evaluation ground truth (surface points, observability mask, ground plane).
-Test scans are also written in the MVSNet test layout. All scans share one camera rig
+Test scans are also written in the MVSNet test layout, with each view's object mask (every surface but the
+ground). All scans share one camera rig
 and one ``pair.txt``, as in DTU.
 
 Writing is resumable: each file is written atomically, each finished scan leaves a marker,
@@ -25,10 +26,12 @@ import torch
 from tqdm import tqdm
 
 from mvsself.data.layouts import DTUTrainingLayout, TestLayout
-from mvsself.data.synthetic.rig import cap_positions, look_at, view_selection_scores
-from mvsself.data.synthetic.scene import Light, SceneObject, compose_scene, make_lights
+from mvsself.data.synthetic.rig import cap_positions, look_at
+from mvsself.data.synthetic.scene import GROUND, Light, SceneObject, compose_scene, make_lights
+from mvsself.data.synthetic.textures import load_texture_photo
 from mvsself.data.transforms import resize_image
 from mvsself.geometry.cameras import scale_intrinsics
+from mvsself.geometry.view_selection import view_selection_scores
 from mvsself.io import (
     ObsMask,
     PointCloud,
@@ -106,7 +109,7 @@ def shade(hits: Hits, objects: list[SceneObject], lights: list[Light], raycaster
     for index, obj in enumerate(objects):
         sel = ids == index
         if sel.any():
-            albedo[sel] = obj.material.albedo(points[sel])
+            albedo[sel] = obj.material.albedo(points[sel], normals[sel])
             specular[sel] = obj.material.specular
             shininess[sel] = obj.material.shininess
     eps = 1e-3 * float(np.abs(points).max() + 1)
@@ -151,6 +154,7 @@ class SyntheticWriter:
         self.root, self.cfg, self.progress = Path(root), cfg, progress
         self.train_layout, self.test_layout = DTUTrainingLayout(), TestLayout()
         self.test_root = self.root / "test"
+        self.photos: list[np.ndarray] = []  # cfg.texture_photos, read when writing
 
     def _done_marker(self, scan: int) -> Path:
         return self.root / ".synthetic_done" / f"scan{scan}.{self.cfg.fingerprint()}"
@@ -196,6 +200,7 @@ class SyntheticWriter:
     def _write_locked(self) -> dict[str, float]:
         start = time.perf_counter()
         self._check_manifest()
+        self.photos = [load_texture_photo(name) for name in self.cfg.texture_photos]
         self._write_manifest(complete=False)
         rig = build_rig(self.cfg)
         self._write_shared(rig)
@@ -228,7 +233,7 @@ class SyntheticWriter:
     def _write_scan(self, scan: int, rig: Rig, bar: tqdm) -> None:
         cfg, name = self.cfg, f"scan{scan}"
         rng = np.random.default_rng([cfg.seed, scan])
-        objects = compose_scene(rng, cfg)
+        objects = compose_scene(rng, cfg, self.photos)
         raycaster = RaycastScene([o.mesh for o in objects])
         (w, h), (hw, hh) = cfg.image_size, cfg.hr_size
         ss = cfg.supersample
@@ -265,6 +270,8 @@ class SyntheticWriter:
                 )
                 write_cam_file(self.test_layout.path(self.test_root, "cams", name, v), hr_camera)
                 write_pfm(self.test_layout.path(self.test_root, "depth", name, v), hr_hits.depth)
+                objects_hit = (hr_hits.geometry_ids != MISS) & (hr_hits.geometry_ids != GROUND)
+                write_image(self.test_layout.path(self.test_root, "mask", name, v), objects_hit)
             bar.update(1)
         if is_test:
             write_pair_file(self.test_layout.path(self.test_root, "pairs", name), rig.pairs)

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from mvsself.geometry.view_selection import view_selection_scores  # noqa: F401  (moved there; kept for old imports)
+
 
 def look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     """World->camera 4x4 of a camera at ``center`` looking at ``target`` (x right, y down, z forward)."""
@@ -56,31 +58,3 @@ def cap_positions(
             )
             centers.append(target + r * direction)
     return np.array(centers)
-
-
-def view_selection_scores(
-    centers: np.ndarray,
-    points: np.ndarray,
-    visible: np.ndarray,
-    theta0: float = 5.0,
-    sigma1: float = 1.0,
-    sigma2: float = 10.0,
-) -> np.ndarray:
-    """MVSNet's view-selection score ``s(i, j) = sum_p G(theta_ij(p))`` over points seen by both views.
-
-    ``theta_ij(p)`` is the triangulation angle at ``p`` (degrees); ``G`` is a Gaussian centred
-    at ``theta0`` with width ``sigma1`` below it and ``sigma2`` above. ``visible`` is
-    ``(V, P)`` bool. Returns ``(V, V)`` with a zero diagonal.
-    """
-    rays = centers[:, None, :] - points[None]  # (V, P, 3)
-    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-    n = len(centers)
-    scores = np.zeros((n, n))
-    for i in range(n):
-        cos = np.clip(np.einsum("pk,vpk->vp", rays[i], rays), -1, 1)
-        theta = np.degrees(np.arccos(cos))
-        sigma = np.where(theta <= theta0, sigma1, sigma2)
-        g = np.exp(-((theta - theta0) ** 2) / (2 * sigma**2)) * (visible[i] & visible)
-        scores[i] = g.sum(axis=1)
-        scores[i, i] = 0
-    return scores

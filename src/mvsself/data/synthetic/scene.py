@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import colorsys
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mvsself.data.synthetic.textures import palette_color, value_noise
+from mvsself.data.synthetic.textures import PhotoTexture, palette_color, value_noise
 from mvsself.recon.meshes import Mesh, primitive
 
 KINDS = ("box", "sphere", "cylinder", "cone", "torus")
+GROUND = 0  # the ground's index among a scene's objects
 
 
 @dataclass
@@ -22,8 +24,11 @@ class Material:
     specular: float  # Blinn-Phong weight
     shininess: float
     seed: int
+    photo: PhotoTexture | None = None  # a photograph instead of the noise (the unseen test scene)
 
-    def albedo(self, points: np.ndarray) -> np.ndarray:
+    def albedo(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        if self.photo is not None:
+            return self.photo.albedo(points, normals)
         t = value_noise(points, self.seed, self.texture_scale)
         t = 0.5 + self.contrast * (t - 0.5) * 2.2  # value noise clusters near 0.5: stretch it
         return palette_color(t, self.palette)
@@ -62,8 +67,11 @@ def _yaw(angle: float, offset: np.ndarray) -> np.ndarray:
     return T
 
 
-def compose_scene(rng: np.random.Generator, cfg) -> list[SceneObject]:
-    """Ground (index 0) plus ``cfg.n_objects`` solids placed without overlap inside ``cfg.object_radius``."""
+def compose_scene(rng: np.random.Generator, cfg, photos: Sequence[np.ndarray] = ()) -> list[SceneObject]:
+    """Ground (index 0) plus ``cfg.n_objects`` solids placed without overlap inside ``cfg.object_radius``.
+
+    With ``photos`` every surface takes one of them as its texture (:func:`lay_photos`); the geometry, the
+    lights and the materials' other properties are those of the same scan without."""
     g = cfg.ground_size
     ground = primitive("box", (g, g, cfg.ground_thickness)).transformed(
         _yaw(0.0, np.array([0, 0, -cfg.ground_thickness]))
@@ -116,7 +124,22 @@ def compose_scene(rng: np.random.Generator, cfg) -> list[SceneObject]:
         raise RuntimeError(
             f"could not place {n_objects} objects of size {cfg.object_size} within radius {cfg.object_radius}"
         )
-    return objects
+    return lay_photos(objects, photos, cfg.photo_texture_scale) if photos else objects
+
+
+def lay_photos(
+    objects: list[SceneObject], photos: Sequence[np.ndarray], scale: tuple[float, float]
+) -> list[SceneObject]:
+    """Each object textured by one of ``photos`` (in turn), at a scale drawn from ``scale`` (world units a photograph
+    pixel) and a random placement; drawn from each material's own seed, so the scene's other draws are unchanged."""
+    textured = []
+    for index, obj in enumerate(objects):
+        rng = np.random.default_rng([obj.material.seed, 1])
+        photo = photos[index % len(photos)]
+        size = rng.uniform(*scale)
+        texture = PhotoTexture(photo, size, rng.uniform(0, size * max(photo.shape), 3), rng.uniform(0, 2 * math.pi))
+        textured.append(replace(obj, material=replace(obj.material, photo=texture)))
+    return textured
 
 
 def make_lights(rng: np.random.Generator, n_lights: int) -> list[Light]:

@@ -1,8 +1,14 @@
-"""Solid (3D) procedural textures: colour is a function of the world point, so no UV maps."""
+"""Surface textures without UV maps: solid (3D) procedural noise, colour a function of the world point, and
+photographs laid on by triplanar projection."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
+
+from mvsself.io import read_image
 
 _TABLE_SIZE = 256
 
@@ -44,3 +50,56 @@ def palette_color(t: np.ndarray, palette: np.ndarray) -> np.ndarray:
     i = np.minimum(x.astype(np.int64), len(palette) - 2)
     w = (x - i)[:, None]
     return palette[i] * (1 - w) + palette[i + 1] * w
+
+
+PHOTOS_DIR = Path(__file__).parent / "photos"  # the built-in photographs (README.md there says whence)
+
+
+def load_texture_photo(name: str | Path) -> np.ndarray:
+    """A photograph as RGB ``(H, W, 3)`` in [0, 1]: ``name`` a file, or a bare file name of :data:`PHOTOS_DIR`."""
+    path = Path(name)
+    if not path.is_file() and path.name == str(name):
+        path = PHOTOS_DIR / path
+    if not path.is_file():
+        builtin = sorted(p.name for p in PHOTOS_DIR.glob("*.jpg"))
+        raise FileNotFoundError(f"texture photograph {name}: no such file (built-in ones: {builtin})")
+    return read_image(path)
+
+
+@dataclass(frozen=True)
+class PhotoTexture:
+    """A photograph laid on a surface by triplanar projection: each world point takes the photograph at its
+    coordinates on the three axis planes, blended by how squarely the surface faces each axis (so no surface is
+    streaked), ``scale`` world units a photograph pixel, mirrored beyond its edges; ``offset`` and ``angle``
+    place it (world units, radians about z)."""
+
+    photo: np.ndarray  # (H, W, 3) in [0, 1]
+    scale: float
+    offset: np.ndarray  # (3,)
+    angle: float
+
+    def albedo(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        p = (points @ rotation.T + self.offset) / self.scale
+        n = np.abs(normals @ rotation.T) ** 4
+        weights = n / np.maximum(n.sum(-1, keepdims=True), 1e-12)
+        planes = ((1, 2), (0, 2), (0, 1))  # the plane each axis looks at
+        return sum(weights[:, [k]] * self._sample(p[:, a], -p[:, b]) for k, (a, b) in enumerate(planes))
+
+    def _sample(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bilinear samples at pixel coordinates ``(u, v)`` (pixel centres at integers), mirrored past the edges."""
+        height, width = self.photo.shape[:2]
+        u, v = _mirror(u, width), _mirror(v, height)
+        u0, v0 = np.minimum(u.astype(np.int64), width - 2), np.minimum(v.astype(np.int64), height - 2)
+        du, dv = (u - u0)[:, None], (v - v0)[:, None]
+        top = self.photo[v0, u0] * (1 - du) + self.photo[v0, u0 + 1] * du
+        bottom = self.photo[v0 + 1, u0] * (1 - du) + self.photo[v0 + 1, u0 + 1] * du
+        return top * (1 - dv) + bottom * dv
+
+
+def _mirror(t: np.ndarray, size: int) -> np.ndarray:
+    """``t`` folded into ``[0, size - 1]`` by mirroring at both ends (period ``2 (size - 1)``)."""
+    period = 2 * (size - 1)
+    t = np.mod(t, period)
+    return np.where(t > size - 1, period - t, t)
