@@ -208,9 +208,14 @@ class MeshLabelsParams:
     spread: bool = False
     unchecked_spread: float | None = None
     unit: str = "scene"  # unchecked_spread's: "scene" or "interval" (the scene's depth interval, resolved per scene)
+    # no label within this many pixels of a depth edge of the label itself (a neighbour more than 2 % nearer or
+    # farther, or without a label), where the mesh blends the two sides of an occlusion (None: off, the paper's)
+    edge_margin: int | None = None
 
     def __post_init__(self) -> None:
         check_unit(self.unit, "labels unit")
+        if self.edge_margin is not None and self.edge_margin < 0:
+            raise ValueError(f"edge_margin is a number of pixels >= 0 (or null: off), got {self.edge_margin}")
         if self.spread and (self.unchecked_spread is None or not self.unchecked_spread > 0):
             raise ValueError(
                 f"mesh labels with a spread need unchecked_spread > 0 (unit: {self.unit}), got {self.unchecked_spread}"

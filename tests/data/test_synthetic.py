@@ -155,6 +155,10 @@ def test_refuses_to_overwrite_other_data(tmp_path):
     with pytest.raises(FileExistsError, match="not a synthetic dataset folder"):
         generate_dataset(tmp_path / "mine", cfg, progress=False)
     assert (tmp_path / "mine" / "thesis.tex").read_text() == "precious"
+    manifest = tmp_path / "d" / "synthetic_manifest.json"
+    manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "format": 1}))
+    with pytest.raises(FileExistsError, match=r"an earlier format \(1, now 2"):
+        generate_dataset(tmp_path / "d", cfg, progress=False)
 
 
 def test_bad_generator_parameters():

@@ -113,6 +113,26 @@ def test_mesh_labels_with_a_spread_give_unchecked_surface_the_unchecked_spread(t
         MeshLabels(spread=True)
 
 
+def test_an_edge_margin_takes_the_labels_near_their_own_depth_edges_out_and_keeps_the_rest(tiny_synthetic, tmp_path):
+    from mvsself.eval.regions import depth_edges
+
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    plain = _labeler().run(OracleNet(scene), dm, tmp_path / "plain", progress=False)
+    margin = _labeler(labels=MeshLabels(edge_margin=1)).run(OracleNet(scene), dm, tmp_path / "margin", progress=False)
+    removed = 0
+    for v in sorted(scene.pairs):
+        full = read_pfm(pseudo_label_path(plain.labels_dir, scene.name, v))
+        kept = read_pfm(pseudo_label_path(margin.labels_dir, scene.name, v))
+        near = depth_edges(full, 1, 0.02)
+        assert near.any() and (kept[near] == 0).all()  # every labelled pixel within a pixel of an edge: out
+        np.testing.assert_array_equal(kept[~near], full[~near])  # the others as the mesh gave them
+        removed += int(near.sum())
+    assert margin.metrics["coverage"] < plain.metrics["coverage"] and removed > 0
+    with pytest.raises(ValueError, match="edge_margin"):
+        MeshLabels(edge_margin=-1)
+
+
 def test_the_default_strategy_is_the_papers_mesh_with_the_same_stages():
     default, explicit = _labeler(), _labeler(labels=MeshLabels())
     assert default.labels == explicit.labels and not default.labels.spread

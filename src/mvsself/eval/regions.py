@@ -22,9 +22,10 @@ import scipy.ndimage
 from mvsself.eval.depth_metrics import threshold_name
 
 REGIONS = ("objects", "background", "edges", "interior")
+EDGE_JUMP = 0.02  # a depth edge: neighbours more than this share of the depth apart
 
 
-def depth_edges(gt_depth: np.ndarray, edge_px: int = 2, edge_jump: float = 0.02) -> np.ndarray:
+def depth_edges(gt_depth: np.ndarray, edge_px: int = 2, edge_jump: float = EDGE_JUMP) -> np.ndarray:
     """``(H, W)`` bool: pixels within ``edge_px`` (chessboard distance) of a jump of the truth ``gt_depth`` larger
     than ``edge_jump`` times the depth between 4-neighbours, or of a neighbour without depth (0)."""
     valid = gt_depth > 0
@@ -40,7 +41,7 @@ def depth_edges(gt_depth: np.ndarray, edge_px: int = 2, edge_jump: float = 0.02)
 
 
 def view_regions(
-    gt_depth: np.ndarray, object_mask: np.ndarray | None, edge_px: int = 2, edge_jump: float = 0.02
+    gt_depth: np.ndarray, object_mask: np.ndarray | None, edge_px: int = 2, edge_jump: float = EDGE_JUMP
 ) -> dict[str, np.ndarray]:
     """The regions of one view (pixels with ground truth only); ``objects``/``background`` only with a mask."""
     valid = gt_depth > 0
@@ -57,7 +58,7 @@ def region_depth_errors(
     masks: Mapping[int, np.ndarray] | None,
     thresholds: Sequence[float],
     edge_px: int = 2,
-    edge_jump: float = 0.02,
+    edge_jump: float = EDGE_JUMP,
 ) -> dict[str, float]:
     """``<region>/abs_err``, ``<region>/median_bias``, ``<region>/within_<t>`` and ``<region>/share`` over the
     views of one scan (``depths`` and ``gt_depths``: view -> ``(H, W)``), every pixel with a true depth counted

@@ -6,12 +6,11 @@ the folder, skips every other entry (listed in the log) and reads each photograp
 sizes are allowed (structure from motion gives each size its own camera) and reported.
 :func:`check_sfm_output` refuses an output scene folder that holds another dataset or import.
 
-This module's own code imports the standard library and, inside the functions, PIL: no torch, no pycolmap,
-no Lightning (its checks of DTU's 49 photographs take 0.2 s; the package's ``__init__``, which imports the
-importer, brings torch for now). Its errors are the
-ones the command line reports without a traceback, neither of which needs torch: ``FileNotFoundError`` (a
-missing folder) and :class:`~mvsself.tasks.preflight.InputError` (a folder or file that is not what it should
-be, or a value that cannot work), imported only to be raised; ``FileExistsError`` for an output folder in use.
+This module's own code imports the standard library and, inside the functions, PIL: no torch, no pycolmap, no
+Lightning (its checks of DTU's 49 photographs take 0.2 s). Its errors are the ones the command line reports without
+a traceback, neither of which needs torch: ``FileNotFoundError`` (a missing folder) and
+:class:`~mvsself.tasks.preflight.InputError` (a folder or file that is not what it should be, or a value that
+cannot work), imported only to be raised; ``FileExistsError`` for an output folder in use.
 """
 
 from __future__ import annotations

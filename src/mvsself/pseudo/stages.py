@@ -31,6 +31,7 @@ from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_pa
 from mvsself.data.transforms import resize_depth, resize_image, resize_spread
 from mvsself.eval.depth_metrics import named_as_given, threshold_scale
 from mvsself.eval.label_metrics import LabelledView, label_quality
+from mvsself.eval.regions import EDGE_JUMP, depth_edges
 from mvsself.io import (
     atomic_write,
     ply_vertex_count,
@@ -375,6 +376,7 @@ class LabelStage(Stage[Scene, None]):
     unchecked_spread: float | None = None
     shift: PhotometricShift | None = None  # each scene's labels moved by the shift its photographs prefer
     light: int | None = None  # the images the shift is chosen on (the round's light)
+    edge_margin: int | None = None  # no label within this many pixels of the label's own depth edges (None: off)
     device: torch.device | str = "cpu"
     spread_unit: str = "scene"  # unchecked_spread's: "scene" or "interval"
     thresholds_unit: str = "scene"  # the quality thresholds': "scene" or "interval"
@@ -402,7 +404,8 @@ class LabelStage(Stage[Scene, None]):
         if self.spread and self.spread_unit != "scene":  # a key only when not the default: older rounds' fingerprints
             spread["unit"] = self.spread_unit
         shift = {"shift": {**asdict(self.shift), "light": self.light}} if self.shift is not None else {}
-        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift}
+        edges = {"edge_margin": self.edge_margin} if self.edge_margin is not None else {}  # set: older rounds' keep
+        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift, **edges}
 
     def inputs(self) -> dict:
         return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
@@ -435,7 +438,7 @@ class LabelStage(Stage[Scene, None]):
             return
         # the shift needs every view's label, so with a shift all are made before any is written
         made = sorted(scene.pairs) if self.shift is not None else todo
-        labels = {v: self._made(scene.name, v, source, raycaster) for v in made}
+        labels = {v: self._without_edges(self._made(scene.name, v, source, raycaster)) for v in made}
         delta = self._scene_shift(scene, labels) if self.shift is not None else 0.0
         for v in todo:
             label = labels[v]
@@ -452,6 +455,12 @@ class LabelStage(Stage[Scene, None]):
             depth_range = (camera.depth_min, camera.depth_max())
             return raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
         return resize_depth(read_pfm(self.layout.filtered(scene, view)), (width, height))
+
+    def _without_edges(self, label: np.ndarray) -> np.ndarray:
+        """``label`` without the pixels within ``edge_margin`` of its own depth edges (as it is when off)."""
+        if self.edge_margin is None:
+            return label
+        return np.where(depth_edges(label, self.edge_margin, EDGE_JUMP), np.float32(0), label).astype(np.float32)
 
     def _scene_shift(self, scene: Scene, labels: dict[int, np.ndarray]) -> float:
         """The scene's shift: read back when a stopped run chose it already, else chosen and written first."""

@@ -56,7 +56,7 @@ class LabelStrategy(ABC):
     def stages(self, parts: RoundParts) -> list[Stage]: ...
 
     @staticmethod
-    def _labels(parts: RoundParts, upstream: FilterStage | SurfaceStage, **spread) -> LabelStage:
+    def _labels(parts: RoundParts, upstream: FilterStage | SurfaceStage, **options) -> LabelStage:
         return LabelStage(
             parts.layout,
             parts.scenes,
@@ -65,7 +65,7 @@ class LabelStrategy(ABC):
             parts.previous_labels,
             upstream,
             parts.thresholds,
-            **spread,
+            **options,
             shift=parts.shift,
             light=parts.light,
             device=parts.device,
@@ -83,7 +83,7 @@ class MeshLabels(MeshLabelsParams, LabelStrategy):
             return [self._labels(parts, parts.filter, **({"spread": True} if self.spread else {}))]
         fuse = FuseStage(parts.layout, parts.scenes, parts.fusion, parts.image_set, parts.light, parts.filter)
         surface = SurfaceStage(parts.layout, parts.scenes, parts.surface, fuse)
-        return [fuse, surface, self._labels(parts, surface, **spread)]
+        return [fuse, surface, self._labels(parts, surface, **spread, edge_margin=self.edge_margin)]
 
 
 class ConsistencyLabels(ConsistencyLabelsParams, LabelStrategy):

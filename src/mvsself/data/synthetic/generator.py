@@ -169,7 +169,13 @@ class SyntheticWriter:
     def _check_manifest(self) -> None:
         manifest = self.root / MANIFEST
         if manifest.is_file():
-            found = json.loads(manifest.read_text()).get("fingerprint")
+            content = json.loads(manifest.read_text())
+            found = content.get("fingerprint")
+            if content.get("format", FORMAT_VERSION) != FORMAT_VERSION:
+                raise FileExistsError(
+                    f"{self.root} holds synthetic data of an earlier format ({content.get('format')}, now "
+                    f"{FORMAT_VERSION}: params.py says what changed); delete that folder to generate it again"
+                )
             if found != self.cfg.fingerprint():
                 raise FileExistsError(
                     f"{self.root} holds a synthetic dataset made with other parameters (fingerprint {found}, "

@@ -10,3 +10,7 @@ labels:
   # distance from it where a filtered depth lies under the label, unchecked_spread (scene units) elsewhere
   spread: false
   unchecked_spread: null
+  # no label within this many pixels of the label's own depth edges (a neighbour more than 2 % of the depth nearer
+  # or farther, or without a label): the mesh blends an occlusion's two sides there, and the labels' error at the
+  # truth's edges is 7 times their error inside (docs/results.md, "The method's effect by default"); null: off
+  edge_margin: null
