@@ -157,3 +157,19 @@ def test_a_stage_without_pictures_here_gets_no_empty_heading(tmp_path):
     assert "**labels**" in lines and "**unsup**" not in lines
     assert "![labels scan5_cloud_00000000](eval/labels/scan5_cloud_00000000.png)" in lines
     assert _pictures(tmp_path, {"unsup": folders["unsup"]}) == []
+
+
+def test_the_unseen_scene_is_the_datas_generator_with_photographs_inferred_at_the_datas_levels(
+    tiny_synthetic, tmp_path
+):
+    from mvsself.tasks.building import build_datamodule, build_unseen_datamodule
+
+    cfg = _eval_config(tiny_synthetic, tmp_path)
+    data = build_datamodule(cfg)
+    unseen = build_unseen_datamodule(cfg, data.training_size())
+    assert unseen.generator.texture_photos and unseen.generator.supersample == 2
+    assert unseen.generator.image_size == data.generator.image_size and unseen.generator.seed == data.generator.seed
+    assert unseen.generator.train_scans == [] and unseen.generator.test_scans == [11]
+    # no training split of its own: its test views take as many levels as the data's (a larger image, more levels)
+    assert unseen.training_size() == data.training_size() == tuple(data.generator.image_size)
+    assert build_unseen_datamodule(_eval_config(tiny_synthetic, tmp_path, "eval.unseen.scans=[]"), (64, 48)) is None

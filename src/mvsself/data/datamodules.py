@@ -52,6 +52,7 @@ class MVSDataModule(L.LightningDataModule):
     """
 
     all_lights: tuple[int, ...] = (-1,)
+    trained_at: tuple[int, int] | None = None  # the training size where the module has no training split
 
     def __init__(
         self,
@@ -99,11 +100,12 @@ class MVSDataModule(L.LightningDataModule):
         return MVSDataset(self.scenes(split), **kwargs)
 
     def training_size(self) -> tuple[int, int] | None:
-        """(width, height) the network trains at: ``image_size``, else the training scenes' own."""
+        """(width, height) the network trains at: ``image_size``, else the training scenes' own, else (a module
+        without a training split, e.g. the unseen scene's) ``trained_at``, set by whoever built it."""
         if self.image_size is not None:
             return self.image_size
         scenes = self.scenes("train")
-        return next(iter(scenes[0].views.values())).camera.image_size if scenes else None
+        return next(iter(scenes[0].views.values())).camera.image_size if scenes else self.trained_at
 
     def use_pseudo_labels(self, folder: str | Path) -> None:
         """Train on the pseudo labels in ``folder`` from the next training dataloader on."""

@@ -24,17 +24,20 @@ def build_datamodule(cfg: DictConfig) -> MVSDataModule:
     return hydra.utils.instantiate(cfg.data, _convert_="all")
 
 
-def build_unseen_datamodule(cfg: DictConfig) -> MVSDataModule | None:
+def build_unseen_datamodule(cfg: DictConfig, trained_at: tuple[int, int] | None) -> MVSDataModule | None:
     """The test scans of ``eval.unseen``: the configured synthetic data's generator (its rig, sizes, lights and
-    loading) with photographs for textures, anti-aliased, in a folder of its own; ``None`` where ``eval.unseen``
-    names no scan or the data is not generated."""
+    loading) with photographs for textures, anti-aliased, in a folder of its own, inferred as if trained at
+    ``trained_at`` (the configured data's training size: the levels at test time follow from it); ``None`` where
+    ``eval.unseen`` names no scan or the data is not generated."""
     if not cfg.eval.get("unseen") or not cfg.eval.unseen.scans or "generator" not in cfg.data:
         return None
     unseen = cfg.eval.unseen
     generator = OmegaConf.to_container(cfg.data.generator, resolve=True)
     generator |= {"train_scans": [], "val_scans": [], "test_scans": list(unseen.scans)}
     generator |= {"texture_photos": list(unseen.texture_photos), "supersample": unseen.supersample}
-    return hydra.utils.instantiate(cfg.data, root=unseen.root, generator=generator, _convert_="all")
+    datamodule = hydra.utils.instantiate(cfg.data, root=unseen.root, generator=generator, _convert_="all")
+    datamodule.trained_at = trained_at
+    return datamodule
 
 
 def build_net(cfg: DictConfig, *, ckpt: str | Path | None) -> torch.nn.Module:

@@ -378,7 +378,7 @@ def evaluate(cfg: DictConfig, run_dir: Path, metrics: dict) -> None:
     join_launch(cfg)  # under torchrun: each process its share of the views and scans
     net = build_net(cfg, ckpt=cfg.ckpt)
     result = evaluate_model(cfg, net, datamodule, run_dir / "eval", "eval")
-    unseen = build_unseen_datamodule(cfg)
+    unseen = build_unseen_datamodule(cfg, datamodule.training_size())
     if unseen is not None:  # the scene that no training scan resembles (eval.unseen), as the pipeline scores it
         prepare_data(cfg, {}, unseen)
         scored = evaluate_model(cfg, net, unseen, run_dir / "eval" / "unseen", "eval (unseen)")

@@ -85,7 +85,7 @@ def evaluate_stages(cfg: DictConfig, stages: dict[str, Path], run_dir: Path, met
         result = evaluate_stage(cfg, nets[name], datamodule, run_dir / "eval" / name, name, gt_cache)
         metrics.update({f"{name}/{k}": v for k, v in result.items()})
     metrics["time/eval_s"] = time.perf_counter() - start
-    unseen = build_unseen_datamodule(cfg)
+    unseen = build_unseen_datamodule(cfg, datamodule.training_size())
     if unseen is None:
         return
     start = time.perf_counter()
