@@ -427,6 +427,6 @@ def test_a_label_strategy_arm_is_compared_with_a_finished_control_run(tiny_synth
     other_seed = _compose([*soft_cfg_overrides, "seed=7"])
     with pytest.raises(ValueError, match="seed=1"):
         run_task(other_seed, run_dir=tmp_path / "other")
-    shifted_at_test = _compose([*soft_cfg_overrides, "eval.shift=true"])  # scored by another test-time fusion
-    with pytest.raises(ValueError, match=r"eval\.shift=False, this run True"):
-        run_task(shifted_at_test, run_dir=tmp_path / "shifted")
+    unshifted_at_test = _compose([*soft_cfg_overrides, "eval.shift=false"])  # scored by another test-time fusion
+    with pytest.raises(ValueError, match=r"eval\.shift=True, this run False"):
+        run_task(unshifted_at_test, run_dir=tmp_path / "unshifted")

@@ -331,9 +331,10 @@ def test_evaluation_on_two_ranks_scores_what_one_process_scores(two_test_scans, 
         job = {"mode": "eval", "overrides": [*overrides, f"ckpt={ckpt}", f"paths.output_dir={run_dir}"]}
         runs[world] = _launch({**job, "run_dir": str(run_dir)}, run_dir, world=world)
     (one,), two = runs[1], runs[2]
-    assert one["shares"] == {"held_out_views": 8, "test_views": list(range(16))}
+    unseen = list(range(8))  # eval.unseen's scan 11, after the data's own: one scan, so rank 0's
+    assert one["shares"] == {"held_out_views": 8, "test_views": [*range(16), *unseen]}
     assert [r["shares"] for r in two] == [
-        {"held_out_views": 4, "test_views": list(range(8))},  # scan2
+        {"held_out_views": 4, "test_views": [*range(8), *unseen]},  # scan2, scan11
         {"held_out_views": 4, "test_views": list(range(8, 16))},  # scan5
     ]
     assert not any(r["group_left_at_exit"] for r in two)
@@ -341,6 +342,7 @@ def test_evaluation_on_two_ranks_scores_what_one_process_scores(two_test_scans, 
     expected = one["metrics"]
     assert {"depth/abs_err", "test/depth/abs_err", "pcd/overall", "gt_free/consistent"} <= set(expected)
     assert "test/scan2/gt_free/consistent" in expected and "test/scan5/gt_free/consistent" in expected
+    assert "unseen/test/scan11/gt_free/consistent" in expected and "unseen/pcd/overall" in expected
     assert two[0]["metrics"].keys() == expected.keys()
     for key, value in expected.items():  # the held-out sums are added in another order
         assert two[0]["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
