@@ -6,7 +6,8 @@
 # Without ground truth the report scores each stage with eval/gt_free.py: geometric consistency,
 # photometric re-projection error and the fused cloud against the object masks, with pictures of
 # depth maps and fused clouds.
-#   python run.py experiment=scan24_cpu        (23 min 41 s on 2 CPU cores, fp32: docs/results.md "Real photographs")
+#   python run.py experiment=scan24_cpu        (23 min 41 s on 2 CPU cores, fp32, before the labels' and the test-time
+#   shift were defaults; with them 80 min at one thread beside other jobs: docs/results.md "Real photographs")
 # At the photographs' own 640x480 (4 levels) each of the 49 inferences per round and per evaluated
 # model has 4x the pixels (6.2 s a view in fp32 on a 2-core CPU, docs/results.md "Speed of the
 # network"; the whole run at that size is not timed): add
