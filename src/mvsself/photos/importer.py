@@ -297,7 +297,9 @@ def _plan(model_dir, image_dir, out_root, scene: str, params: ImportParams, over
         raise MVSFormatError(
             images_file, f"the model has {len(views)} registered images; multi-view stereo needs at least 3"
         )
-    few = [image.name for image in views if len(_depths_seen(model, image)) < params.min_points]
+    ids, xyz = _point_table(model)
+    depths = {image.image_id: _depths_seen(ids, xyz, image) for image in views}
+    few = [image.name for image in views if len(depths[image.image_id]) < params.min_points]
     if few:  # registered, but too few points for a depth range: left out, as the photographs that did not register
         log.warning(
             "%d registered images see fewer than %d sparse points (min_points) and are left out: %s",
@@ -344,7 +346,7 @@ def _plan(model_dir, image_dir, out_root, scene: str, params: ImportParams, over
             intrinsics[camera_id] = undistorted_intrinsics(model.cameras[camera_id])
         except ValueError as error:
             raise MVSFormatError(model.files[0], str(error)) from None
-    depth_ranges = _depth_ranges(model, views, params)
+    depth_ranges = _depth_ranges([depths[image.image_id] for image in views], params)
     source = {"model": str(model.path.resolve()), "model_format": model.format, "images": str(image_dir.resolve())}
     fingerprint = _fingerprint(model, views, paths, params, source)
     scene_dir = Path(out_root) / scene
@@ -384,25 +386,21 @@ def _point_table(model: ColmapModel) -> tuple[np.ndarray, np.ndarray]:
     return ids, xyz
 
 
-def _depths_seen(model: ColmapModel, image: ColmapImage) -> np.ndarray:
-    """The z-depths of the sparse points ``image`` observes, those in front of it."""
+def _depths_seen(ids: np.ndarray, xyz: np.ndarray, image: ColmapImage) -> np.ndarray:
+    """The z-depths of the sparse points ``image`` observes (in the point table ``ids``, ``xyz`` of
+    :func:`_point_table`), those in front of it."""
     seen = np.unique(image.point3D_ids[image.point3D_ids >= 0])
-    seen = seen[np.isin(seen, list(model.points))]
-    z = np.array([model.points[int(i)].xyz for i in seen]).reshape(-1, 3) @ image.R[2] + image.tvec[2]
+    at = np.minimum(np.searchsorted(ids, seen), max(len(ids) - 1, 0))
+    seen_at = at[ids[at] == seen] if len(ids) else at[:0]  # a track's point the model lacks is left out
+    z = xyz[seen_at] @ image.R[2] + image.tvec[2]
     return z[z > 0]
 
 
-def _depth_ranges(model: ColmapModel, views: list[ColmapImage], params: ImportParams) -> np.ndarray:
-    """``(V, 2)``: each view's (depth_min, depth_max) by the rule in the module docstring."""
-    ranges = np.zeros((len(views), 2))
-    for v, image in enumerate(views):
-        z = _depths_seen(model, image)
-        if len(z) < params.min_points:
-            raise MVSFormatError(
-                model.files[1],
-                f"image {image.name} (id {image.image_id}) sees {len(z)} sparse points in front of it; its depth "
-                f"range needs at least {params.min_points} (min_points)",
-            )
+def _depth_ranges(depths: list[np.ndarray], params: ImportParams) -> np.ndarray:
+    """``(V, 2)``: each view's (depth_min, depth_max) from the z-depths ``depths[v]`` of the sparse points it sees
+    (at least ``params.min_points``), by the rule in the module docstring."""
+    ranges = np.zeros((len(depths), 2))
+    for v, z in enumerate(depths):
         # percentiles: robust to SfM's outliers; margin: for the surface the points leave unsampled (docstring)
         low, high = np.percentile(z, params.depth_percentiles)
         width = max(high - low, 0.01 * high)  # a flat, camera-facing scene still gets a range
