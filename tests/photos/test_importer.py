@@ -282,16 +282,17 @@ def test_a_distorted_model_is_undistorted_on_import(tmp_path):
 
 
 def test_depth_range_covers_the_true_depths_of_a_generated_scene(tmp_path):
-    from mvsself.data.synthetic import GeneratorConfig, generate_dataset
+    from mvsself.data.synthetic import generate_dataset
 
-    cfg = GeneratorConfig(
+    from support import tiny_generator
+
+    cfg = tiny_generator(
         train_scans=[],
         val_scans=[],
         test_scans=[1],
         n_views=6,
         n_pair_sources=3,
         image_size=(48, 36),
-        hr_factor=2,
         n_lights=1,
         test_light=0,
         gt_point_spacing=4.0,
