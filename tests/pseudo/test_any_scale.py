@@ -7,13 +7,12 @@ import shutil
 import numpy as np
 import pytest
 
-from mvsself.data.datamodules import SyntheticDataModule
 from mvsself.io import read_cam_file, read_pfm, write_cam_file, write_pfm
 from mvsself.params import scene_interval
 from mvsself.pseudo import Fusion, Inference, MeshLabels, PseudoLabeler
 from mvsself.recon import ConsistencyFilter, PhotometricShift, PoissonSurface
 
-from support import OracleNet
+from support import OracleNet, tiny_datamodule
 
 SCALE = 1000.0
 # Of a pixel labelled in both worlds: |label_scaled / SCALE - label| <= RTOL * label, and the same for its spread
@@ -47,13 +46,7 @@ def _world(tiny_synthetic, dest, scale: float):
         write_cam_file(path, scaled)
     for path in sorted((dest / "Depths").rglob("*.pfm")):
         write_pfm(path, (read_pfm(path) * np.float32(scale)).astype(np.float32))
-    return SyntheticDataModule(
-        str(dest),
-        generator,
-        n_src_views={"train": 2, "val": 2, "test": 2},
-        depth_source={"train": "none", "val": "gt", "test": "gt"},
-        lights={"test": [generator.test_light]},
-    )
+    return tiny_datamodule((dest, generator))
 
 
 def _labeler() -> PseudoLabeler:
