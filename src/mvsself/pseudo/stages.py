@@ -477,7 +477,7 @@ class LabelStage(Stage[Scene, None]):
                     f"pseudo.shift (its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
                 )
             images[v], cameras[v] = view_image(view, self.light, self.shift.image_set)
-        interval = float(np.median([self.cameras[scene.name][v].depth_interval for v in labels]))
+        interval = scene_interval(self.cameras[scene.name][v] for v in labels)
         estimate = self.shift.estimate(labels, images, cameras, scene.pairs, interval, self.device)
         if estimate.at_edge:
             log.warning(

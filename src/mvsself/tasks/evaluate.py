@@ -37,6 +37,7 @@ from mvsself.eval.report import write_pipeline_report
 from mvsself.eval.tanks import evaluate_tanks_cloud, load_tanks_ground_truth, read_log_trajectory
 from mvsself.io import read_mask, write_image, write_pfm, write_ply
 from mvsself.io.ply import PointCloud
+from mvsself.params import scene_interval
 from mvsself.pseudo import inference_levels
 from mvsself.pseudo.stages import for_scene
 from mvsself.recon.filter import FusedView
@@ -201,7 +202,7 @@ def _predict_and_evaluate_scan(
     device = next(net.parameters()).device
     measured = {}
     if cfg.eval.get("shift") and views:
-        interval = float(np.median([scene.views[v].camera.depth_interval for v in views]))
+        interval = scene_interval(scene.views[v].camera for v in views)
         views, estimate = shifted_views(
             views, scene.pairs, interval, hydra.utils.instantiate(cfg.eval.shift_search), device
         )
