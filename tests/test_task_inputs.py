@@ -105,6 +105,22 @@ def test_a_bad_test_time_shift_is_named_before_any_work(overrides, error, tmp_pa
     assert not (tmp_path / "run" / "eval").exists()
 
 
+@pytest.mark.parametrize(
+    ("overrides", "error"),
+    [
+        (["eval.unseen.texture_photos=[nope.jpg]"], r"eval\.unseen\.texture_photos: texture photograph nope\.jpg"),
+        (["eval.unseen.supersample=0"], r"eval\.unseen: .*supersample must be >= 1"),
+    ],
+)
+def test_a_bad_unseen_scene_is_named_before_any_work(overrides, error, tmp_path):
+    """The unseen scene is generated after the training: its values are checked before it."""
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", ["task=pipeline", f"data.root={tmp_path / 'data'}", *overrides])
+    with pytest.raises((FileNotFoundError, ValueError), match=error):
+        run_task(cfg, tmp_path / "run")
+    assert not (tmp_path / "data").exists() and not (tmp_path / "run" / "checkpoints").exists()
+
+
 def test_a_labels_shift_on_images_the_data_lacks_is_named_before_any_work(scan24_root, tmp_path):
     overrides = ["experiment=scan24_cpu", f"paths.shared_dir={scan24_root.parent.parent}", "pseudo/shift=photometric"]
     with initialize_config_dir(str(CONF), version_base="1.3"):

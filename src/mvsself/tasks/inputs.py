@@ -15,16 +15,18 @@ from pathlib import Path
 
 import hydra
 import torch
+from hydra.errors import InstantiationException
 from omegaconf import DictConfig
 
 from mvsself.data import MVSDataModule, SyntheticDataModule
 from mvsself.data.datamodules import SPLITS
 from mvsself.data.synthetic import SyntheticWriter
+from mvsself.data.synthetic.textures import texture_photo_path
 from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import checked_state_dict
 from mvsself.recon.shift import PhotometricShift
 from mvsself.systems.pseudo_supervised import check_synthesis
-from mvsself.tasks.building import build_datamodule
+from mvsself.tasks.building import build_datamodule, build_unseen_datamodule
 from mvsself.tasks.preflight import check_test_shift
 from mvsself.types import Scene
 
@@ -46,12 +48,27 @@ def check_inputs(
     if evaluation:
         hydra.utils.instantiate(cfg.eval.consistency)
         check_test_shift(cfg)
+        check_unseen_scene(cfg)
     for path in checkpoints:
         if path:
             check_checkpoint(cfg, path)
     datamodule = check_data(cfg)
     if pseudo_labels and datamodule is not None:
         check_label_shift_images(callback.labeler.shift, datamodule.scenes("train"))
+
+
+def check_unseen_scene(cfg: DictConfig) -> None:
+    """``eval.unseen``'s scene can be generated: its generator's values and its photographs (read at the end of a
+    pipeline, after the training)."""
+    try:
+        unseen = build_unseen_datamodule(cfg, None)
+    except (ValueError, InstantiationException) as error:  # the generator's own checks, on eval.unseen's values
+        raise ValueError(f"eval.unseen: {error.__cause__ or error}") from None  # the cause, not Hydra's wrapping
+    for name in unseen.generator.texture_photos if unseen is not None else ():
+        try:
+            texture_photo_path(name)
+        except FileNotFoundError as error:
+            raise FileNotFoundError(f"eval.unseen.texture_photos: {error}") from None
 
 
 def check_label_loss(cfg: DictConfig, labels_have_spread: bool) -> None:

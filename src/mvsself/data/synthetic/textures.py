@@ -55,15 +55,20 @@ def palette_color(t: np.ndarray, palette: np.ndarray) -> np.ndarray:
 PHOTOS_DIR = Path(__file__).parent / "photos"  # the built-in photographs (README.md there says whence)
 
 
-def load_texture_photo(name: str | Path) -> np.ndarray:
-    """A photograph as RGB ``(H, W, 3)`` in [0, 1]: ``name`` a file, or a bare file name of :data:`PHOTOS_DIR`."""
+def texture_photo_path(name: str | Path) -> Path:
+    """The file of the photograph ``name``: a file, or a bare file name of :data:`PHOTOS_DIR`."""
     path = Path(name)
     if not path.is_file() and path.name == str(name):
         path = PHOTOS_DIR / path
     if not path.is_file():
         builtin = sorted(p.name for p in PHOTOS_DIR.glob("*.jpg"))
         raise FileNotFoundError(f"texture photograph {name}: no such file (built-in ones: {builtin})")
-    return read_image(path)
+    return path
+
+
+def load_texture_photo(name: str | Path) -> np.ndarray:
+    """The photograph ``name`` (:func:`texture_photo_path`) as RGB ``(H, W, 3)`` in [0, 1]."""
+    return read_image(texture_photo_path(name))
 
 
 @dataclass(frozen=True)
