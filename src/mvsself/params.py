@@ -211,11 +211,17 @@ class MeshLabelsParams:
     # no label within this many pixels of a depth edge of the label itself (a neighbour more than 2 % nearer or
     # farther, or without a label), where the mesh blends the two sides of an occlusion (None: off, the paper's)
     edge_margin: int | None = None
+    # no label farther than this many pixels (chessboard, at the label's size) from a pixel of the view's own
+    # filtered depths: the surface Poisson spans over a hole is the smoothest, so on a convex object it lies inside
+    # the object, behind the truth (None: off, the paper's)
+    support_px: int | None = None
 
     def __post_init__(self) -> None:
         check_unit(self.unit, "labels unit")
-        if self.edge_margin is not None and self.edge_margin < 0:
-            raise ValueError(f"edge_margin is a number of pixels >= 0 (or null: off), got {self.edge_margin}")
+        for name in ("edge_margin", "support_px"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ValueError(f"{name} is a number of pixels >= 0 (or null: off), got {value}")
         if self.spread and (self.unchecked_spread is None or not self.unchecked_spread > 0):
             raise ValueError(
                 f"mesh labels with a spread need unchecked_spread > 0 (unit: {self.unit}), got {self.unchecked_spread}"

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import ClassVar, Protocol
 
 import numpy as np
+import scipy.ndimage
 import torch
 
 from mvsself.data.dataset import MVSDataset, pseudo_label_path, pseudo_spread_path, view_image
@@ -377,6 +378,7 @@ class LabelStage(Stage[Scene, None]):
     shift: PhotometricShift | None = None  # each scene's labels moved by the shift its photographs prefer
     light: int | None = None  # the images the shift is chosen on (the round's light)
     edge_margin: int | None = None  # no label within this many pixels of the label's own depth edges (None: off)
+    support_px: int | None = None  # no mesh label farther than this from the view's filtered depths (None: off)
     device: torch.device | str = "cpu"
     spread_unit: str = "scene"  # unchecked_spread's: "scene" or "interval"
     thresholds_unit: str = "scene"  # the quality thresholds': "scene" or "interval"
@@ -404,8 +406,10 @@ class LabelStage(Stage[Scene, None]):
         if self.spread and self.spread_unit != "scene":  # a key only when not the default: older rounds' fingerprints
             spread["unit"] = self.spread_unit
         shift = {"shift": {**asdict(self.shift), "light": self.light}} if self.shift is not None else {}
-        edges = {"edge_margin": self.edge_margin} if self.edge_margin is not None else {}  # set: older rounds' keep
-        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift, **edges}
+        # each only when set: older rounds' fingerprints stay
+        edges = {"edge_margin": self.edge_margin} if self.edge_margin is not None else {}
+        support = {"support_px": self.support_px} if self.support_px is not None else {}
+        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift, **edges, **support}
 
     def inputs(self) -> dict:
         return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
@@ -448,13 +452,21 @@ class LabelStage(Stage[Scene, None]):
             write_pfm(self.layout.label(scene.name, v), shifted.astype(np.float32))
 
     def _made(self, scene: str, view: int, source: LabelSource, raycaster: RaycastScene | None) -> np.ndarray:
-        """View ``view``'s label before any shift: the mesh ray-cast, or the filtered depths resampled."""
+        """View ``view``'s label before any shift: the mesh ray-cast (within ``support_px`` of the view's filtered
+        depths, where set), or the filtered depths resampled."""
         camera = self.cameras[scene][view]
         width, height = camera.image_size
-        if source is LabelSource.MESH:
-            depth_range = (camera.depth_min, camera.depth_max())
-            return raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
-        return resize_depth(read_pfm(self.layout.filtered(scene, view)), (width, height))
+        filtered = self.layout.filtered(scene, view)
+        if source is not LabelSource.MESH:
+            return resize_depth(read_pfm(filtered), (width, height))
+        depth_range = (camera.depth_min, camera.depth_max())
+        label = raycaster.render_depth(camera.K, camera.cam_T_world, width, height, depth_range)
+        if self.support_px is None:
+            return label
+        supported = resize_depth(read_pfm(filtered), (width, height)) > 0
+        if self.support_px > 0:
+            supported = scipy.ndimage.binary_dilation(supported, np.ones((3, 3), bool), iterations=self.support_px)
+        return np.where(supported, label, np.float32(0)).astype(np.float32)
 
     def _without_edges(self, label: np.ndarray) -> np.ndarray:
         """``label`` without the pixels within ``edge_margin`` of its own depth edges (as it is when off)."""

@@ -83,7 +83,11 @@ class MeshLabels(MeshLabelsParams, LabelStrategy):
             return [self._labels(parts, parts.filter, **({"spread": True} if self.spread else {}))]
         fuse = FuseStage(parts.layout, parts.scenes, parts.fusion, parts.image_set, parts.light, parts.filter)
         surface = SurfaceStage(parts.layout, parts.scenes, parts.surface, fuse)
-        return [fuse, surface, self._labels(parts, surface, **spread, edge_margin=self.edge_margin)]
+        return [
+            fuse,
+            surface,
+            self._labels(parts, surface, **spread, edge_margin=self.edge_margin, support_px=self.support_px),
+        ]
 
 
 class ConsistencyLabels(ConsistencyLabelsParams, LabelStrategy):

@@ -14,3 +14,7 @@ labels:
   # or farther, or without a label): the mesh blends an occlusion's two sides there, and the labels' error at the
   # truth's edges is 7 times their error inside (docs/results.md, "The method's effect by default"); null: off
   edge_margin: null
+  # no label farther than this many pixels (at the label's size) from a pixel of the view's own filtered depths:
+  # Poisson spans the smoothest surface over a hole, and on a convex object that lies inside the object, behind
+  # the truth (docs/results.md, "Where the objects' lean comes from"); null: off, the paper's labels
+  support_px: null
