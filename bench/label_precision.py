@@ -12,8 +12,12 @@ share within 0.5, 1 and 2 scene units: the fine precision a cloud's accuracy and
 A negative bias is a depth nearer the camera than the truth. ``--regions`` splits every map's own
 support into pixels near a depth edge of the truth (a depth step over ``--edge-step`` of the depth
 within ``--edge-radius`` pixels) and the rest: is the error where surfaces meet, or everywhere?
+``--objects`` (the built-in generator's data only) splits it into the objects and the ground, from the
+generator's own geometry ray-cast into each training view. ``--support`` splits the labels by how far (pixels,
+chessboard, at the label size) each lies from the view's own fused depths: where the surface Poisson spans over
+a hole is all a label has (``pseudo.labels.support_px`` keeps the labels within that many pixels).
 
-    python bench/label_precision.py outputs/pipeline/<date>_<time> [--regions]
+    python bench/label_precision.py outputs/pipeline/<date>_<time> [--regions] [--objects] [--support]
 """
 
 from __future__ import annotations
@@ -23,14 +27,21 @@ from pathlib import Path
 
 import hydra
 import numpy as np
+import torch
 from omegaconf import OmegaConf
-from scipy.ndimage import maximum_filter, minimum_filter
+from scipy.ndimage import distance_transform_cdt, maximum_filter, minimum_filter
 
+from mvsself.data.synthetic.generator import GeneratorConfig, build_rig
+from mvsself.data.synthetic.scene import GROUND, compose_scene
+from mvsself.data.synthetic.textures import load_texture_photo
 from mvsself.data.transforms import resize_depth
+from mvsself.geometry.cameras import scale_intrinsics
 from mvsself.io import read_pfm
 from mvsself.pseudo import RoundLayout
+from mvsself.recon.render import MISS, RaycastScene
 
 THRESHOLDS = (0.5, 1.0, 2.0)
+SUPPORT_BINS = {"0": (0, 0), "1": (1, 1), "2": (2, 2), "3-4": (3, 4), "5+": (5, np.inf)}  # pixels from the fused depths
 
 
 def summarise(errors: np.ndarray) -> dict[str, float]:
@@ -53,6 +64,33 @@ def near_edges(gt: np.ndarray, radius: int, step: float) -> np.ndarray:
     return holes | (high - low > step * np.where(valid, gt, high))
 
 
+class ObjectMasks:
+    """Each training view's objects (every surface but the ground) from the generator's own scene, ray-cast at a
+    given size: the split the test layout's masks give the test scans, for the training scans."""
+
+    def __init__(self, generator: dict) -> None:
+        generator = {k: v for k, v in generator.items() if k != "_target_"}
+        self.cfg = GeneratorConfig(**generator)
+        self.cameras = build_rig(self.cfg).cameras
+        self.photos = [load_texture_photo(name) for name in self.cfg.texture_photos]
+        self.scenes: dict[str, RaycastScene] = {}
+
+    def __call__(self, scene: str, view: int, size: tuple[int, int]) -> np.ndarray:
+        if scene not in self.scenes:
+            rng = np.random.default_rng([self.cfg.seed, int(scene.removeprefix("scan"))])  # as the generator's
+            self.scenes = {scene: RaycastScene([o.mesh for o in compose_scene(rng, self.cfg, self.photos)])}
+        camera = self.cameras[view]
+        w, h = self.cfg.image_size
+        K = scale_intrinsics(torch.from_numpy(camera.K), size[0] / w, size[1] / h).numpy()
+        hits = self.scenes[scene].cast(K, camera.cam_T_world, *size)
+        return (hits.geometry_ids != MISS) & (hits.geometry_ids != GROUND)
+
+
+def support_distance(fused: np.ndarray) -> np.ndarray:
+    """Each pixel's chessboard distance (pixels) to the nearest pixel with a fused depth (0: has one)."""
+    return distance_transform_cdt(fused <= 0, metric="chessboard")
+
+
 def round_maps(round_: RoundLayout, scene, view: int, label: np.ndarray) -> dict[str, np.ndarray]:
     """The view's label and, at its size, the round's model and fused depths (where the filter wrote them)."""
     size = (label.shape[1], label.shape[0])
@@ -70,8 +108,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--regions", action="store_true", help="split each map's support: near depth edges, rest")
     parser.add_argument("--edge-radius", type=int, default=2, help="pixels (at the label size) around an edge")
     parser.add_argument("--edge-step", type=float, default=0.02, help="a depth step, as a share of the depth")
+    parser.add_argument("--objects", action="store_true", help="split into objects and ground (built-in data only)")
+    parser.add_argument("--support", action="store_true", help="the labels by distance from the view's fused depths")
     args = parser.parse_args(argv)
     cfg = OmegaConf.load(args.run / "config.yaml")
+    if args.objects and "generator" not in cfg.data:
+        parser.error(f"--objects needs the built-in generator's data; {args.run} trained on data.root={cfg.data.root}")
+    objects = ObjectMasks(OmegaConf.to_container(cfg.data.generator, resolve=True)) if args.objects else None
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.setup()
     rounds = sorted((args.run / "pseudo").glob("round*"), key=lambda p: int(p.name.removeprefix("round")))
@@ -79,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         shared: dict[str, list] = {}
         own: dict[str, list] = {}
         regions: dict[str, dict[str, list]] = {}
+        by_support: dict[str, list] = {}
         for scene in datamodule.scenes("train"):
             for v in sorted(scene.pairs):
                 label_path = RoundLayout(round_dir).label(scene.name, v)
@@ -90,14 +134,29 @@ def main(argv: list[str] | None = None) -> None:
                 every = gt > 0
                 for depth in maps.values():
                     every &= depth > 0
-                edges = near_edges(gt, args.edge_radius, args.edge_step) if args.regions else None
+                splits = {}
+                if args.regions:
+                    edges = near_edges(gt, args.edge_radius, args.edge_step)
+                    splits |= {"near edges": edges, "away from edges": ~edges}
+                if objects is not None:
+                    on_object = objects(scene.name, v, (label.shape[1], label.shape[0]))
+                    splits |= {"objects": on_object, "ground": ~on_object}
                 for name, depth in maps.items():
                     shared.setdefault(name, []).append((depth - gt)[every])
                     mine = (depth > 0) & (gt > 0)
                     own.setdefault(name, []).append((depth - gt)[mine])
-                    if edges is not None:
-                        for region, where in (("near edges", edges), ("away from edges", ~edges)):
-                            regions.setdefault(region, {}).setdefault(name, []).append((depth - gt)[mine & where])
+                    for region, where in splits.items():
+                        regions.setdefault(region, {}).setdefault(name, []).append((depth - gt)[mine & where])
+                if args.support and "fused" in maps:
+                    distance = support_distance(maps["fused"])
+                    labelled = (label > 0) & (gt > 0)
+                    parts = {"": labelled}
+                    if objects is not None:
+                        parts = {"objects, ": labelled & on_object, "ground, ": labelled & ~on_object}
+                    for part, where in parts.items():
+                        for bin_name, (low, high) in SUPPORT_BINS.items():
+                            near = (distance >= low) & (distance <= high)
+                            by_support.setdefault(f"{part}{bin_name} px", []).append((label - gt)[where & near])
         print(f"\n## {args.run.name} {round_dir.name}")
         print("| map | support | pixels | mean | median | bias | median bias | <=0.5 | <=1 | <=2 |\n|" + "---|" * 10)
         for support, table in (("shared", shared), ("own", own), *regions.items()):
@@ -106,6 +165,15 @@ def main(argv: list[str] | None = None) -> None:
                 keys = ("mean", "median", "bias", "median bias", "<=0.5", "<=1", "<=2")
                 cells = [f"{s.get(k, 0):.3f}" for k in keys]
                 print(f"| {name} | {support} | {s['pixels']} | " + " | ".join(cells) + " |")
+        if by_support:
+            total = sum(np.concatenate(parts).size for parts in by_support.values())
+            print("\n| labels from the fused depths | share | mean | median bias | <=2 |\n|---|---|---|---|---|")
+            for key, parts in by_support.items():
+                s = summarise(np.concatenate(parts).astype(np.float64))
+                if s["pixels"]:
+                    share = 100 * s["pixels"] / total
+                    cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
+                    print(f"| {key} | {share:.1f} % | {cells} |")
 
 
 if __name__ == "__main__":

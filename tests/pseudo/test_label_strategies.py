@@ -10,7 +10,7 @@ import torch
 from mvsself.data.dataset import pseudo_label_path, pseudo_spread_path
 from mvsself.io import MVSFormatError, read_pfm, write_pfm
 from mvsself.losses.pseudo import PseudoDepthLoss
-from mvsself.pseudo import ConsistencyLabels, Fusion, Inference, MeshLabels, PseudoLabeler
+from mvsself.pseudo import ConsistencyLabels, Fusion, Inference, MeshLabels, PseudoLabeler, RoundLayout
 from mvsself.recon import ConsistencyFilter, PoissonSurface
 
 from support import OracleNet, tiny_datamodule
@@ -131,6 +131,31 @@ def test_an_edge_margin_takes_the_labels_near_their_own_depth_edges_out_and_keep
     assert margin.metrics["coverage"] < plain.metrics["coverage"] and removed > 0
     with pytest.raises(ValueError, match="edge_margin"):
         MeshLabels(edge_margin=-1)
+
+
+def test_support_px_keeps_the_mesh_labels_within_that_many_pixels_of_the_views_own_filtered_depths(
+    tiny_synthetic, tmp_path
+):
+    import scipy.ndimage
+
+    from mvsself.data.transforms import resize_depth
+
+    dm = tiny_datamodule(tiny_synthetic)
+    scene = dm.scenes("train")[0]
+    plain = _labeler().run(OracleNet(scene), dm, tmp_path / "plain", progress=False)
+    near = _labeler(labels=MeshLabels(support_px=1)).run(OracleNet(scene), dm, tmp_path / "near", progress=False)
+    removed = 0
+    for v in sorted(scene.pairs):
+        full = read_pfm(pseudo_label_path(plain.labels_dir, scene.name, v))
+        kept = read_pfm(pseudo_label_path(near.labels_dir, scene.name, v))
+        filtered = resize_depth(read_pfm(RoundLayout(tmp_path / "near").filtered(scene.name, v)), full.shape[::-1])
+        within = scipy.ndimage.binary_dilation(filtered > 0, np.ones((3, 3), bool))  # a pixel, diagonals included
+        assert (kept[~within] == 0).all()  # nothing farther than a pixel from the view's own filtered depths
+        np.testing.assert_array_equal(kept[within], full[within])  # within it: the mesh's label, unchanged
+        removed += int(((full > 0) & ~within).sum())
+    assert removed > 0 and near.metrics["coverage"] < plain.metrics["coverage"]
+    with pytest.raises(ValueError, match="support_px"):
+        MeshLabels(support_px=-1)
 
 
 def test_the_default_strategy_is_the_papers_mesh_with_the_same_stages():
