@@ -40,11 +40,12 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from mvsself.data.dataset import pseudo_label_path, view_image
+from mvsself.data.dataset import pseudo_label_path
 from mvsself.io import read_pfm
 from mvsself.losses.pseudo import label_at
 from mvsself.models import load_weights
 from mvsself.models.batch import inference_mode
+from mvsself.pseudo.stages import scene_shift
 from mvsself.recon.shift import PhotometricShift
 
 BINS = np.linspace(-0.5, 0.5, 6)  # where the truth lies in the range: five bins from near to far
@@ -127,11 +128,7 @@ def scene_shifts(net, dataset, args) -> dict[int, float]:
     shifts = {}
     for index, views in depths.items():
         scene = dataset.scenes[index]
-        images, cameras = {}, {}
-        for v in views:
-            images[v], cameras[v] = view_image(scene.views[v], light[index], search.image_set)
-        interval = float(np.median([scene.views[v].camera.depth_interval for v in views]))
-        estimate = search.estimate(views, images, cameras, scene.pairs, interval)
+        estimate = scene_shift(search, scene, views, light[index])
         shifts[index] = estimate.shift
         edge = " (at the search's edge)" if estimate.at_edge else ""
         print(f"  {scene.name}: photometric shift {estimate.shift:+.3f}{edge}")

@@ -309,6 +309,22 @@ def test_other_files_are_skipped_and_logged_and_undecodable_photographs_refused_
         scan_photo_folder(folder)
 
 
+def test_an_unchanged_folder_is_read_once_and_a_changed_photograph_read_again(tmp_path, caplog, monkeypatch):
+    from mvsself.photos import folder as photo_folder
+
+    folder = _photos(tmp_path / "photos", 3)
+    (folder / "notes.txt").write_text("x")
+    read = []
+    decoded_size = photo_folder.decoded_size
+    monkeypatch.setattr(photo_folder, "decoded_size", lambda path: read.append(path.name) or decoded_size(path))
+    with caplog.at_level("INFO", logger="mvsself.photos.folder"):
+        first, second = scan_photo_folder(folder), scan_photo_folder(folder)  # the preflight's, then the task's
+    assert second == first and read == ["p0.png", "p1.png", "p2.png"]
+    assert caplog.text.count("skipped 1 entries") == 1
+    Image.new("RGB", (80, 60)).save(folder / "p1.png")  # another photograph under the same name
+    assert scan_photo_folder(folder).sizes["p1.png"] == (80, 60) and len(read) == 6
+
+
 def test_photographs_of_several_sizes_get_a_camera_each_and_need_one_layout_size(tmp_path, caplog):
     folder = _photos(tmp_path / "photos", 3)
     Image.new("RGB", (80, 60)).save(folder / "big.png")

@@ -3,7 +3,9 @@
 :func:`scan_photo_folder` lists the photographs (by suffix, :data:`IMAGE_SUFFIXES`, any case) at the top of
 the folder, skips every other entry (listed in the log) and reads each photograph through (PIL,
 :func:`decoded_size`): at least three, every one decodable, or an error naming them. Photographs of several
-sizes are allowed (structure from motion gives each size its own camera) and reported.
+sizes are allowed (structure from motion gives each size its own camera) and reported. A folder whose entries
+have not changed (names, sizes, modification times) since its last scan in this process is not read again: the
+preflight's scan serves the task.
 :func:`check_sfm_output` refuses an output scene folder that holds another dataset or import.
 
 This module's own code imports the standard library and, inside the functions, PIL: no torch, no pycolmap, no
@@ -51,6 +53,9 @@ class PhotoFolder:
         return groups
 
 
+_last_scan: dict[tuple, PhotoFolder] = {}  # the folder's state -> its photographs (the last folder scanned)
+
+
 def scan_photo_folder(folder: str | Path, min_images: int = MIN_IMAGES) -> PhotoFolder:
     """The photographs in ``folder`` (see the module docstring); an error naming the folder, or every
     photograph that does not decode, before any work."""
@@ -59,8 +64,19 @@ def scan_photo_folder(folder: str | Path, min_images: int = MIN_IMAGES) -> Photo
         raise FileNotFoundError(f"{root}: the folder of photographs does not exist (photos.images)")
     if not root.is_dir():
         raise input_error(root, "is not a folder of photographs (photos.images)")
+    entries = sorted(root.iterdir(), key=lambda p: p.name)
+    state = (str(root), min_images, tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in entries))
+    if state in _last_scan:
+        return _last_scan[state]
+    photos = _scan(root, entries, min_images)
+    _last_scan.clear()
+    _last_scan[state] = photos
+    return photos
+
+
+def _scan(root: Path, entries: list[Path], min_images: int) -> PhotoFolder:
     names, skipped = [], []
-    for path in sorted(root.iterdir(), key=lambda p: p.name):
+    for path in entries:
         if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
             names.append(path.name)
         else:

@@ -52,7 +52,7 @@ from mvsself.recon.filter import DepthMaps, FusedView, Pairs
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
 from mvsself.recon.render import RaycastScene
-from mvsself.recon.shift import PhotometricShift
+from mvsself.recon.shift import PhotometricShift, ShiftEstimate
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 from mvsself.types import Camera, Scene
 
@@ -101,6 +101,25 @@ class LabelSource(StrEnum):
     MESH = "mesh"  # its surface ray-cast into each view (no surface or outside the depth range: no label)
     FILTERED = "filtered"  # without MLF: its filtered depths resampled to the training size
     PREVIOUS = "previous"  # MLF found no surface: the previous round's labels, else none
+
+
+def scene_shift(
+    shift: PhotometricShift, scene: Scene, depths: dict[int, np.ndarray], light: int, device: torch.device | str = "cpu"
+) -> ShiftEstimate:
+    """The photometric shift of ``depths`` (view -> depth map of ``scene``, 0 = none), searched on the scene's
+    ``shift.image_set`` images under ``light`` over its depth interval; no ground truth is read."""
+    images, cameras = {}, {}
+    for v in depths:
+        view = scene.views[v]
+        files = view.image_files(shift.image_set)
+        if light not in files:
+            raise FileNotFoundError(
+                f"{scene.name} view {v}: no {shift.image_set!r} image under light {light} for pseudo.shift "
+                f"(its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
+            )
+        images[v], cameras[v] = view_image(view, light, shift.image_set)
+    interval = scene_interval(scene.views[v].camera for v in depths)
+    return shift.estimate(depths, images, cameras, scene.pairs, interval, device)
 
 
 def scene_depth_interval(scene: Scene) -> float:
@@ -479,18 +498,7 @@ class LabelStage(Stage[Scene, None]):
         path = self.layout.label_shift(scene.name)
         if path.is_file():
             return float(json.loads(path.read_text())["shift"])
-        images, cameras = {}, {}
-        for v in labels:
-            view = scene.views[v]
-            files = view.image_files(self.shift.image_set)
-            if self.light not in files:
-                raise FileNotFoundError(
-                    f"{scene.name} view {v}: no {self.shift.image_set!r} image under light {self.light} for "
-                    f"pseudo.shift (its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
-                )
-            images[v], cameras[v] = view_image(view, self.light, self.shift.image_set)
-        interval = scene_interval(self.cameras[scene.name][v] for v in labels)
-        estimate = self.shift.estimate(labels, images, cameras, scene.pairs, interval, self.device)
+        estimate = scene_shift(self.shift, scene, labels, self.light, self.device)
         if estimate.at_edge:
             log.warning(
                 "%s: the labels' photometric cost is lowest at the end of the search (shift %+.3f); "
