@@ -32,5 +32,7 @@ def test_each_region_gets_its_own_error_bias_and_share():
     assert errors["objects/within_2"] == 1.0
     assert errors["objects/share"] == 0.5 and errors["edges/share"] == 6 / 20
     assert errors["interior/abs_err"] == (7 * 3.0 + 7 * 1.0) / 14
+    assert errors["silhouettes/share"] == 3 / 20 and errors["silhouettes/median_bias"] == 1.0  # columns 10-12
     without_masks = region_depth_errors({0: depth}, {0: gt}, None, [2.0])
-    assert "objects/abs_err" not in without_masks and "edges/abs_err" in without_masks
+    assert "objects/abs_err" not in without_masks and "silhouettes/abs_err" not in without_masks
+    assert "edges/abs_err" in without_masks

@@ -6,7 +6,9 @@ ground truth (and the scene's object masks where it has them):
 
 * ``objects`` and ``background``: inside and outside the view's object mask;
 * ``edges`` and ``interior``: within ``edge_px`` pixels of a depth discontinuity of the truth (a neighbour
-  more than ``edge_jump`` of the depth nearer or farther, or without a depth) and the rest.
+  more than ``edge_jump`` of the depth nearer or farther, or without a depth) and the rest;
+* ``silhouettes``: the objects' pixels among the edges (with a mask), where an outline that moves into or out of
+  an object shows: a depth edge drawn inside the object gives them the depth behind it.
 
 Each region gets the error of :func:`~mvsself.eval.depth_metrics` (mean absolute error, median of depth - truth:
 below 0 nearer the camera, share within each threshold) and its share of the pixels with ground truth.
@@ -21,7 +23,7 @@ import scipy.ndimage
 
 from mvsself.eval.depth_metrics import threshold_name
 
-REGIONS = ("objects", "background", "edges", "interior")
+REGIONS = ("objects", "background", "edges", "interior", "silhouettes")
 EDGE_JUMP = 0.02  # a depth edge: neighbours more than this share of the depth apart
 
 
@@ -43,12 +45,14 @@ def depth_edges(gt_depth: np.ndarray, edge_px: int = 2, edge_jump: float = EDGE_
 def view_regions(
     gt_depth: np.ndarray, object_mask: np.ndarray | None, edge_px: int = 2, edge_jump: float = EDGE_JUMP
 ) -> dict[str, np.ndarray]:
-    """The regions of one view (pixels with ground truth only); ``objects``/``background`` only with a mask."""
+    """The regions of one view (pixels with ground truth only); ``objects``, ``background`` and ``silhouettes``
+    only with a mask."""
     valid = gt_depth > 0
     edges = depth_edges(gt_depth, edge_px, edge_jump)
     regions = {"edges": edges, "interior": valid & ~edges}
     if object_mask is not None:
         regions |= {"objects": valid & object_mask, "background": valid & ~object_mask}
+        regions["silhouettes"] = edges & object_mask
     return regions
 
 

@@ -111,8 +111,9 @@ def _regions_table(metrics: dict, stages: Sequence[str], prefix: str = "") -> li
     shares = ", ".join(f"{r} {_fmt(value(stages[0], r, 'share'), True)}" for r in present)
     header = ["stage", *(f"{r} {w}" for r in present for w in ("abs err", "bias"))]
     intro = (
-        "The test views' depth by region (`eval/regions.py`): inside and outside the object masks, and within "
-        f"2 pixels of a depth edge of the truth or not; bias is the median of depth - truth. Shares: {shares}."
+        "The test views' depth by region (`eval/regions.py`): inside and outside the object masks, within "
+        "2 pixels of a depth edge of the truth or not, and the objects' pixels among those edges (silhouettes); "
+        f"bias is the median of depth - truth. Shares: {shares}."
     )
     return ["", intro, "", *_table(header, rows)]
 
