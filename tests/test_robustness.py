@@ -31,6 +31,32 @@ def test_a_second_run_into_a_busy_folder_stops_before_writing(tmp_path):
         run_task(_cfg(), run_dir=tmp_path)
 
 
+def test_a_job_waits_for_the_data_another_job_is_generating_and_gives_up_after_the_deadline(
+    tmp_path, monkeypatch, caplog
+):
+    from mvsself.tasks import launching
+
+    class Generating:  # another job holds the data folder's lock for two more tries, then the data is there
+        tries = 0
+
+        def prepare_data(self):
+            self.tries += 1
+            if self.tries <= 2:
+                with exclusive_lock(tmp_path / ".synthetic.lock", "generating"):  # ours: the other job's, held
+                    with exclusive_lock(tmp_path / ".synthetic.lock", f"generating synthetic data in {tmp_path}"):
+                        pass
+            return {"time/generate_s": 0.0}
+
+    monkeypatch.setattr(launching.time, "sleep", lambda s: None)
+    with caplog.at_level("INFO", logger="mvsself.tasks.launching"):
+        data = launching.prepare_data(None, metrics := {}, Generating())
+    assert data.tries == 3 and metrics == {"time/generate_s": 0.0}
+    assert caplog.text.count("is generating synthetic data in") == 1 and "waiting for it" in caplog.text
+    monkeypatch.setattr(launching, "DATA_WAIT_S", -1.0)
+    with pytest.raises(RuntimeError, match=r"another process .* is generating"):
+        launching.prepare_data(None, {}, Generating())
+
+
 def test_an_unwritable_output_folder_is_named(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")

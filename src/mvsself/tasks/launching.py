@@ -3,6 +3,7 @@ for all of them, the device this process runs on, the process group it joins, th
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections.abc import Sequence
@@ -21,23 +22,32 @@ from mvsself.tasks.building import build_datamodule
 # how long the other processes of a multi-process launch wait for rank 0 to generate the data
 DATA_WAIT_S = 4 * 3600
 
+log = logging.getLogger(__name__)
+
 
 def prepare_data(cfg: DictConfig, metrics: dict, datamodule: MVSDataModule | None = None) -> MVSDataModule:
     """``datamodule`` (default: the configured one, instantiated) prepared: the synthetic data generates
     if missing.
 
-    Under a multi-process launch (torchrun, srun) every process gets here before any process
-    group exists: whichever takes the data folder's lock generates, the others wait for it.
+    Whichever process takes the data folder's lock generates, and every other waits for it (up to
+    ``DATA_WAIT_S``) and then finds the data made: the processes of a multi-process launch (torchrun, srun),
+    which all get here before any process group exists, and jobs run side by side on the same data (a
+    multirun's parallel jobs, five seeds at once), which would otherwise stop at the end of their training
+    when the unseen scene is generated for their evaluation.
     """
     datamodule = build_datamodule(cfg) if datamodule is None else datamodule
     deadline = time.monotonic() + DATA_WAIT_S
+    waiting = False
     while True:
         try:
             metrics.update(datamodule.prepare_data() or {})
             return datamodule
-        except LockBusyError:
-            if dist.launched_as_rank_zero() or time.monotonic() > deadline:
+        except LockBusyError as busy:
+            if time.monotonic() > deadline:
                 raise
+            if not waiting and dist.launched_as_rank_zero():  # one line a job, not one a process
+                log.info("%s: waiting for it", str(busy).split(";")[0])
+            waiting = True
             time.sleep(2.0)
 
 
