@@ -13,8 +13,10 @@
 #     ckpt=<run>/checkpoints/unsup_final.pt control.compare_with=<run>
 # With the lean taken out of every arm's test depths (eval.shift=true, a default since 2026-12-24; the labels'
 # shift is one too) the mesh labels beat more unsupervised steps on the cloud in 3 of 5 seeds and on the held-out
-# depth in 5 of 5 (docs/results.md, "Taking the lean out" and "Two more seeds of the fair control"). Every arm is
-# also scored on the unseen scene (eval.unseen). The paper's protocol: pseudo/shift=none eval.shift=false.
+# depth in 5 of 5 (docs/results.md, "Taking the lean out" and "Two more seeds of the fair control"); with both
+# shifts, from this preset's 150-step initialisation, in 1 of 5 and 4 of 5 ("The fair control with both shifts as
+# defaults"). Every arm is also scored on the unseen scene (eval.unseen). The paper's protocol:
+# pseudo/shift=none eval.shift=false.
 defaults:
   - override /data: synthetic
   - override /trainer: cpu
