@@ -66,43 +66,48 @@ def test_the_slurm_preset_builds_the_submitit_launcher():
     assert _compose(["hydra/launcher=slurm"], hydra=True).hydra.launcher.nodes == 1  # trainer=cpu has no num_nodes
 
 
-def test_other_ranks_wait_for_the_data_while_one_prepares_it(tmp_path, monkeypatch):
-    """Under torchrun every process prepares the data before a process group exists: a process that
-    finds the data folder locked fails at once when it is rank 0 (another run is writing there) and
-    waits for the lock when it is another rank."""
+def test_every_process_waits_for_the_data_another_one_prepares(tmp_path, monkeypatch, caplog):
+    """Under torchrun every process prepares the data before a process group exists, and jobs side by side share
+    a data folder: a process that finds the folder locked waits for the lock, whichever rank it is (a job of its
+    own logs that it waits), and then finds the data made."""
     import threading
     import time
 
-    from mvsself.io import LockBusyError, exclusive_lock
+    from mvsself.io import exclusive_lock
     from mvsself.tasks import launching
 
     from support import tiny_datamodule, tiny_generator
 
-    root = tmp_path / "synthetic"  # not generated yet: rank 0 would be generating it
-    monkeypatch.setattr(launching, "build_datamodule", lambda cfg: tiny_datamodule((root, tiny_generator())))
-    monkeypatch.delenv("RANK", raising=False)
-    locked, release = threading.Event(), threading.Event()
-    root.mkdir()
+    for rank in (None, "1"):  # a job of its own (or rank 0), then another rank of a launch
+        root = tmp_path / f"rank{rank}"  # not generated yet: the lock's holder would be generating it
+        root.mkdir()
+        monkeypatch.setattr(
+            launching, "build_datamodule", lambda cfg, root=root: tiny_datamodule((root, tiny_generator()))
+        )
+        if rank is None:
+            monkeypatch.delenv("RANK", raising=False)
+        else:
+            monkeypatch.setenv("RANK", rank)
+        locked, release = threading.Event(), threading.Event()
 
-    def generating_elsewhere():
-        with exclusive_lock(root / ".synthetic.lock", "generating synthetic data"):
-            locked.set()
-            release.wait(30)
+        def generating_elsewhere(root=root, locked=locked, release=release):
+            with exclusive_lock(root / ".synthetic.lock", "generating synthetic data"):
+                locked.set()
+                release.wait(30)
 
-    holder = threading.Thread(target=generating_elsewhere)
-    holder.start()
-    assert locked.wait(10)
-    try:
-        with pytest.raises(LockBusyError, match="generating synthetic data"):
-            launching.prepare_data(None, {})
-        monkeypatch.setenv("RANK", "1")
-        threading.Timer(1.0, release.set).start()
-        start = time.monotonic()
-        assert launching.prepare_data(None, {}).scenes("train")
-        assert time.monotonic() - start >= 0.9
-    finally:
-        release.set()
-        holder.join()
+        holder = threading.Thread(target=generating_elsewhere)
+        holder.start()
+        assert locked.wait(10)
+        try:
+            threading.Timer(1.0, release.set).start()
+            start = time.monotonic()
+            with caplog.at_level("INFO", logger="mvsself.tasks.launching"):
+                assert launching.prepare_data(None, {}).scenes("train")
+            assert time.monotonic() - start >= 0.9
+        finally:
+            release.set()
+            holder.join()
+    assert caplog.text.count("waiting for it") == 1  # rank 0's line; the other ranks wait without one
 
 
 @pytest.mark.parametrize(
