@@ -31,14 +31,13 @@ import torch
 from omegaconf import OmegaConf
 from scipy.ndimage import distance_transform_cdt, maximum_filter, minimum_filter
 
-from mvsself.data.synthetic.generator import GeneratorConfig, build_rig
-from mvsself.data.synthetic.scene import GROUND, compose_scene
+from mvsself.data.synthetic.generator import GeneratorConfig, build_rig, objects_seen, scan_objects
 from mvsself.data.synthetic.textures import load_texture_photo
 from mvsself.data.transforms import resize_depth
 from mvsself.geometry.cameras import scale_intrinsics
 from mvsself.io import read_pfm
 from mvsself.pseudo import RoundLayout
-from mvsself.recon.render import MISS, RaycastScene
+from mvsself.recon.render import RaycastScene
 
 THRESHOLDS = (0.5, 1.0, 2.0)
 SUPPORT_BINS = {"0": (0, 0), "1": (1, 1), "2": (2, 2), "3-4": (3, 4), "5+": (5, np.inf)}  # pixels from the fused depths
@@ -76,14 +75,13 @@ class ObjectMasks:
         self.scenes: dict[str, RaycastScene] = {}
 
     def __call__(self, scene: str, view: int, size: tuple[int, int]) -> np.ndarray:
-        if scene not in self.scenes:
-            rng = np.random.default_rng([self.cfg.seed, int(scene.removeprefix("scan"))])  # as the generator's
-            self.scenes = {scene: RaycastScene([o.mesh for o in compose_scene(rng, self.cfg, self.photos)])}
+        if scene not in self.scenes:  # the views come scene by scene: only the last one is kept
+            objects = scan_objects(self.cfg, int(scene.removeprefix("scan")), self.photos)
+            self.scenes = {scene: RaycastScene([o.mesh for o in objects])}
         camera = self.cameras[view]
         w, h = self.cfg.image_size
         K = scale_intrinsics(torch.from_numpy(camera.K), size[0] / w, size[1] / h).numpy()
-        hits = self.scenes[scene].cast(K, camera.cam_T_world, *size)
-        return (hits.geometry_ids != MISS) & (hits.geometry_ids != GROUND)
+        return objects_seen(self.scenes[scene].cast(K, camera.cam_T_world, *size))
 
 
 def support_distance(fused: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -94,6 +95,17 @@ def build_rig(cfg: GeneratorConfig) -> Rig:
         for i in range(len(cameras))
     }
     return Rig(cameras, make_lights(rng, cfg.n_lights), pairs)
+
+
+def scan_objects(cfg: GeneratorConfig, scan: int, photos: Sequence[np.ndarray] = ()) -> list[SceneObject]:
+    """Scan ``scan``'s objects, the ground first, as the generator renders them (seeded by ``[cfg.seed, scan]``;
+    ``photos``: ``cfg.texture_photos`` read)."""
+    return compose_scene(np.random.default_rng([cfg.seed, scan]), cfg, photos)
+
+
+def objects_seen(hits: Hits) -> np.ndarray:
+    """The pixels of ``hits`` on an object: every surface but the ground (the test layout's object masks)."""
+    return (hits.geometry_ids != MISS) & (hits.geometry_ids != GROUND)
 
 
 def shade(hits: Hits, objects: list[SceneObject], lights: list[Light], raycaster: RaycastScene) -> list[np.ndarray]:
@@ -238,8 +250,7 @@ class SyntheticWriter:
 
     def _write_scan(self, scan: int, rig: Rig, bar: tqdm) -> None:
         cfg, name = self.cfg, f"scan{scan}"
-        rng = np.random.default_rng([cfg.seed, scan])
-        objects = compose_scene(rng, cfg, self.photos)
+        objects = scan_objects(cfg, scan, self.photos)
         raycaster = RaycastScene([o.mesh for o in objects])
         (w, h), (hw, hh) = cfg.image_size, cfg.hr_size
         ss = cfg.supersample
@@ -276,8 +287,7 @@ class SyntheticWriter:
                 )
                 write_cam_file(self.test_layout.path(self.test_root, "cams", name, v), hr_camera)
                 write_pfm(self.test_layout.path(self.test_root, "depth", name, v), hr_hits.depth)
-                objects_hit = (hr_hits.geometry_ids != MISS) & (hr_hits.geometry_ids != GROUND)
-                write_image(self.test_layout.path(self.test_root, "mask", name, v), objects_hit)
+                write_image(self.test_layout.path(self.test_root, "mask", name, v), objects_seen(hr_hits))
             bar.update(1)
         if is_test:
             write_pair_file(self.test_layout.path(self.test_root, "pairs", name), rig.pairs)
