@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 
 import mvsself.conf
 from mvsself.eval.gt_free import resize_mask
-from mvsself.eval.regions import depth_edges
+from mvsself.eval.regions import view_regions
 from mvsself.io import read_cam_file, read_mask, read_pair_file, read_pfm
 from mvsself.recon.filter import ConsistencyFilter
 
@@ -33,13 +33,14 @@ EVAL_DEFAULTS = Path(mvsself.conf.__file__).parent / "eval" / "default.yaml"
 REGIONS = ("silhouettes", "object insides", "background edges", "background insides")
 
 
-def view_regions(gt: np.ndarray, objects: np.ndarray) -> dict[str, np.ndarray]:
-    edges, valid = depth_edges(gt), gt > 0
+def crossed_regions(gt: np.ndarray, objects: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`~mvsself.eval.regions.view_regions`' masks and edges crossed: the four parts of a view's pixels."""
+    r = view_regions(gt, objects)
     return {
-        "silhouettes": valid & objects & edges,
-        "object insides": valid & objects & ~edges,
-        "background edges": valid & ~objects & edges,
-        "background insides": valid & ~objects & ~edges,
+        "silhouettes": r["silhouettes"],
+        "object insides": r["objects"] & r["interior"],
+        "background edges": r["background"] & r["edges"],
+        "background insides": r["background"] & r["interior"],
     }
 
 
@@ -70,7 +71,7 @@ def scan_rows(maps_dir: Path, scene_dir: Path, check: ConsistencyFilter) -> dict
         confidence = read_pfm(path.with_name(path.name.replace("_depth", "_conf")))
         maps[v] = (depth, camera.K, camera.cam_T_world, confidence)
         truths[v] = gt
-        regions[v] = view_regions(gt, resize_mask(read_mask(scene_dir / "masks" / f"{v:08d}.png"), gt.shape))
+        regions[v] = crossed_regions(gt, resize_mask(read_mask(scene_dir / "masks" / f"{v:08d}.png"), gt.shape))
     pairs = {
         v: [(u, s) for u, s in ranked if u in maps] for v, ranked in read_pair_file(scene_dir / "pair.txt").items()
     }
