@@ -1,6 +1,8 @@
 """Bad situations get a clear error or a safe recovery: busy or unwritable run folders, non-finite losses,
 object masks that do not fit their images."""
 
+import pickle
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ from hydra import compose, initialize_config_dir
 
 from mvsself.data.layouts import parse_test_layout_scene
 from mvsself.eval.fusion import ViewPrediction
-from mvsself.io import MVSFormatError, exclusive_lock, write_image
+from mvsself.io import LockBusyError, MVSFormatError, exclusive_lock, write_image
 from mvsself.models import CVPMVSNet
 from mvsself.systems import PseudoSupervisedMVSModule
 from mvsself.tasks import run_task
@@ -42,19 +44,19 @@ def test_a_job_waits_for_the_data_another_job_is_generating_and_gives_up_after_t
         def prepare_data(self):
             self.tries += 1
             if self.tries <= 2:
-                with exclusive_lock(tmp_path / ".synthetic.lock", "generating"):  # ours: the other job's, held
-                    with exclusive_lock(tmp_path / ".synthetic.lock", f"generating synthetic data in {tmp_path}"):
-                        pass
+                raise LockBusyError("pid 1", f"generating synthetic data in {tmp_path}")
             return {"time/generate_s": 0.0}
 
     monkeypatch.setattr(launching.time, "sleep", lambda s: None)
     with caplog.at_level("INFO", logger="mvsself.tasks.launching"):
         data = launching.prepare_data(None, metrics := {}, Generating())
     assert data.tries == 3 and metrics == {"time/generate_s": 0.0}
-    assert caplog.text.count("is generating synthetic data in") == 1 and "waiting for it" in caplog.text
+    assert caplog.text.count(f"another process (pid 1) is generating synthetic data in {tmp_path}: waiting for it") == 1
     monkeypatch.setattr(launching, "DATA_WAIT_S", -1.0)
-    with pytest.raises(RuntimeError, match=r"another process .* is generating"):
+    with pytest.raises(RuntimeError, match=r"another process \(pid 1\) is generating .*; wait for it"):
         launching.prepare_data(None, {}, Generating())
+    busy = pickle.loads(pickle.dumps(LockBusyError("pid 1", "writing")))  # as a launcher hands it back
+    assert (busy.holder, busy.what, str(busy)) == ("pid 1", "writing", str(LockBusyError("pid 1", "writing")))
 
 
 def test_an_unwritable_output_folder_is_named(tmp_path):

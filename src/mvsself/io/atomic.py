@@ -50,7 +50,14 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 class LockBusyError(RuntimeError):
-    """Another process holds the lock."""
+    """Another process holds the lock: ``holder`` (``pid <n>``, as it wrote in the lock file) is doing ``what``."""
+
+    def __init__(self, holder: str, what: str) -> None:
+        super().__init__(f"another process ({holder}) is {what}; wait for it or use another folder")
+        self.holder, self.what = holder, what
+
+    def __reduce__(self):  # pickled with its own arguments, not the message
+        return type(self), (self.holder, self.what)
 
 
 @contextlib.contextmanager
@@ -71,7 +78,7 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
         except BlockingIOError:
             lock.seek(0)
             holder = lock.read().strip() or "unknown"
-            raise LockBusyError(f"another process ({holder}) is {what}; wait for it or use another folder") from None
+            raise LockBusyError(holder, what) from None
         lock.seek(0)
         lock.truncate()
         lock.write(f"pid {os.getpid()}")

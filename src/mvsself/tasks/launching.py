@@ -46,7 +46,7 @@ def prepare_data(cfg: DictConfig, metrics: dict, datamodule: MVSDataModule | Non
             if time.monotonic() > deadline:
                 raise
             if not waiting and dist.launched_as_rank_zero():  # one line a job, not one a process
-                log.info("%s: waiting for it", str(busy).split(";")[0])
+                log.info("another process (%s) is %s: waiting for it", busy.holder, busy.what)
             waiting = True
             time.sleep(2.0)
 
