@@ -113,17 +113,26 @@ def test_mesh_labels_with_a_spread_give_unchecked_surface_the_unchecked_spread(t
         MeshLabels(spread=True)
 
 
-def test_an_edge_margin_takes_the_labels_near_their_own_depth_edges_out_and_keeps_the_rest(tiny_synthetic, tmp_path):
-    from mvsself.eval.regions import depth_edges
-
+def _beside_the_papers_labels(tiny_synthetic, tmp_path, labels: MeshLabels):
+    """A tiny training scene's oracle round with the paper's labels (into ``plain/``) and with ``labels`` (into
+    ``other/``): the scene, both results, and per view (view, the paper's label, the other label)."""
     dm = tiny_datamodule(tiny_synthetic)
     scene = dm.scenes("train")[0]
     plain = _labeler().run(OracleNet(scene), dm, tmp_path / "plain", progress=False)
-    margin = _labeler(labels=MeshLabels(edge_margin=1)).run(OracleNet(scene), dm, tmp_path / "margin", progress=False)
+    other = _labeler(labels=labels).run(OracleNet(scene), dm, tmp_path / "other", progress=False)
+    views = [
+        (v, *(read_pfm(pseudo_label_path(r.labels_dir, scene.name, v)) for r in (plain, other)))
+        for v in sorted(scene.pairs)
+    ]
+    return scene, plain, other, views
+
+
+def test_an_edge_margin_takes_the_labels_near_their_own_depth_edges_out_and_keeps_the_rest(tiny_synthetic, tmp_path):
+    from mvsself.eval.regions import depth_edges
+
+    _, plain, margin, views = _beside_the_papers_labels(tiny_synthetic, tmp_path, MeshLabels(edge_margin=1))
     removed = 0
-    for v in sorted(scene.pairs):
-        full = read_pfm(pseudo_label_path(plain.labels_dir, scene.name, v))
-        kept = read_pfm(pseudo_label_path(margin.labels_dir, scene.name, v))
+    for _, full, kept in views:
         near = depth_edges(full, 1, 0.02)
         assert near.any() and (kept[near] == 0).all()  # every labelled pixel within a pixel of an edge: out
         np.testing.assert_array_equal(kept[~near], full[~near])  # the others as the mesh gave them
@@ -140,15 +149,10 @@ def test_support_px_keeps_the_mesh_labels_within_that_many_pixels_of_the_views_o
 
     from mvsself.data.transforms import resize_depth
 
-    dm = tiny_datamodule(tiny_synthetic)
-    scene = dm.scenes("train")[0]
-    plain = _labeler().run(OracleNet(scene), dm, tmp_path / "plain", progress=False)
-    near = _labeler(labels=MeshLabels(support_px=1)).run(OracleNet(scene), dm, tmp_path / "near", progress=False)
+    scene, plain, near, views = _beside_the_papers_labels(tiny_synthetic, tmp_path, MeshLabels(support_px=1))
     removed = 0
-    for v in sorted(scene.pairs):
-        full = read_pfm(pseudo_label_path(plain.labels_dir, scene.name, v))
-        kept = read_pfm(pseudo_label_path(near.labels_dir, scene.name, v))
-        filtered = resize_depth(read_pfm(RoundLayout(tmp_path / "near").filtered(scene.name, v)), full.shape[::-1])
+    for v, full, kept in views:
+        filtered = resize_depth(read_pfm(RoundLayout(tmp_path / "other").filtered(scene.name, v)), full.shape[::-1])
         within = scipy.ndimage.binary_dilation(filtered > 0, np.ones((3, 3), bool))  # a pixel, diagonals included
         assert (kept[~within] == 0).all()  # nothing farther than a pixel from the view's own filtered depths
         np.testing.assert_array_equal(kept[within], full[within])  # within it: the mesh's label, unchanged

@@ -65,7 +65,8 @@ def scan_photo_folder(folder: str | Path, min_images: int = MIN_IMAGES) -> Photo
     if not root.is_dir():
         raise input_error(root, "is not a folder of photographs (photos.images)")
     entries = sorted(root.iterdir(), key=lambda p: p.name)
-    state = (str(root), min_images, tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in entries))
+    stats = [(p.name, p.stat()) for p in entries]
+    state = (str(root), min_images, tuple((name, st.st_size, st.st_mtime_ns) for name, st in stats))
     if state in _last_scan:
         return _last_scan[state]
     photos = _scan(root, entries, min_images)
