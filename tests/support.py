@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import subprocess
+import sys
+from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -39,6 +44,20 @@ def tiny_generator(**overrides):
     )
     params.update(overrides)
     return GeneratorConfig(**params)
+
+
+def pycolmap_models(request: dict) -> dict:
+    """``tests/pycolmap_models.py``'s answer to ``request`` (its docstring), from a process of its own; skips
+    the test when pycolmap is not installed."""
+    if find_spec("pycolmap") is None:
+        pytest.skip("pycolmap (the photos extra) missing")
+    script = Path(__file__).with_name("pycolmap_models.py")
+    done = subprocess.run(
+        [sys.executable, str(script), json.dumps(request, default=str)], capture_output=True, text=True, check=False
+    )
+    if done.returncode:
+        raise RuntimeError(f"{script.name} ended with {done.returncode}: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.splitlines()[-1])
 
 
 def write_log(path, poses: np.ndarray) -> None:

@@ -1,4 +1,5 @@
-"""COLMAP sparse models: read text and binary, checked field by field against pycolmap's own writer."""
+"""COLMAP sparse models: read text and binary, checked field by field against pycolmap's own writer (run in a
+process of its own: tests/pycolmap_models.py)."""
 
 import shutil
 
@@ -8,90 +9,54 @@ import pytest
 from mvsself.io import MVSFormatError, read_colmap_model
 from mvsself.io.colmap import CAMERA_MODELS, ColmapCamera, colmap_model_format
 
-# Every supported model with plausible parameters (COLMAP's order, pixel centres at +0.5).
-PARAMS = {
-    "SIMPLE_PINHOLE": [300.5, 320.25, 240.75],
-    "PINHOLE": [301.0, 305.5, 319.0, 241.0],
-    "SIMPLE_RADIAL": [302.0, 320.0, 240.0, -0.0123456789],
-    "RADIAL": [303.0, 321.0, 239.0, -0.02, 0.003],
-    "OPENCV": [304.0, 306.0, 318.5, 242.5, -0.03, 0.004, 0.0005, -0.0007],
-    "FULL_OPENCV": [305.0, 307.0, 317.5, 243.5, -0.04, 0.005, 0.0006, -0.0008, 0.0001, 0.01, -0.002, 0.0003],
-}
+from support import pycolmap_models
 
 
-def _reconstruction(models=tuple(CAMERA_MODELS), n_images=5, n_keypoints=12, seed=0):
-    """A pycolmap model: one camera per model, images with poses and keypoints, points with tracks."""
-    pycolmap = pytest.importorskip("pycolmap")
-    rng = np.random.default_rng(seed)
-    rec = pycolmap.Reconstruction()
-    for k, model in enumerate(models, start=1):
-        camera = pycolmap.Camera.create_from_model_name(k + 6, model, 300.0, 640 + k, 480 - k)
-        camera.params = PARAMS.get(model, camera.params)
-        rec.add_camera_with_trivial_rig(camera)
-    camera_ids = sorted(rec.cameras)
-    names = ["b.png", "a.png", "sub dir/c 3.jpg", "d.JPG", "e.png"]
-    for i in range(n_images):
-        keypoints = rng.uniform(0, 480, (n_keypoints, 2))
-        image = pycolmap.Image(
-            name=names[i], keypoints=keypoints, camera_id=camera_ids[i % len(camera_ids)], image_id=10 + i
-        )
-        quat = rng.normal(size=4)
-        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(quat / np.linalg.norm(quat)), rng.normal(size=3))
-        rec.add_image_with_trivial_frame(image, pose)
-    image_ids = sorted(rec.images)
-    for k in range(n_keypoints - 3):  # the last keypoints keep no 3D point
-        track = pycolmap.Track()
-        for image_id in rng.choice(image_ids, size=int(rng.integers(2, len(image_ids) + 1)), replace=False):
-            track.add_element(int(image_id), k)
-        point_id = rec.add_point3D(rng.normal(size=3), track, rng.integers(0, 256, 3).astype(np.uint8))
-        rec.points3D[point_id].error = 0.125 * k
-    return rec
-
-
-def _write(rec, folder, kind):
-    folder.mkdir(parents=True)
-    (rec.write_text if kind == "text" else rec.write_binary)(str(folder))
-    return folder
+def _model(folders: dict, models=tuple(CAMERA_MODELS), n_images=5, n_keypoints=12, seed=0) -> dict:
+    """What pycolmap holds of its model (``tests/pycolmap_models.py``: one camera per model, images with poses
+    and keypoints, points with tracks), written to each of ``folders`` (folder -> kinds) by pycolmap's writer."""
+    for folder in folders:
+        folder.mkdir(parents=True, exist_ok=True)
+    make = dict(models=list(models), n_images=n_images, n_keypoints=n_keypoints, seed=seed)
+    held = pycolmap_models({"make": make, "out": {str(f): kinds for f, kinds in folders.items()}})
+    return {part: {int(k): v for k, v in items.items()} for part, items in held.items()}
 
 
 @pytest.mark.parametrize("kind", ["text", "binary"])
 def test_reads_every_field_that_pycolmap_wrote(tmp_path, kind):
-    rec = _reconstruction()
-    model = read_colmap_model(_write(rec, tmp_path / kind, kind))
+    expected = _model({tmp_path / kind: [kind]})
+    model = read_colmap_model(tmp_path / kind)
     assert model.format == kind
-    assert sorted(model.cameras) == sorted(rec.cameras)
-    for camera_id, expected in rec.cameras.items():
+    assert sorted(model.cameras) == sorted(expected["cameras"])
+    for camera_id, want in expected["cameras"].items():
         camera = model.cameras[camera_id]
-        assert (camera.model, camera.width, camera.height) == (expected.model_name, expected.width, expected.height)
-        np.testing.assert_allclose(camera.params, expected.params, rtol=1e-15, atol=0)
-    assert sorted(model.images) == sorted(rec.images)
-    for image_id, expected in rec.images.items():
+        assert (camera.model, camera.width, camera.height) == (want["model"], want["width"], want["height"])
+        np.testing.assert_allclose(camera.params, want["params"], rtol=1e-15, atol=0)
+    assert sorted(model.images) == sorted(expected["images"])
+    for image_id, want in expected["images"].items():
         image = model.images[image_id]
-        pose = expected.cam_from_world()
-        assert (image.name, image.camera_id) == (expected.name, expected.camera_id)
-        x, y, z, w = pose.rotation.quat
+        assert (image.name, image.camera_id) == (want["name"], want["camera_id"])
+        x, y, z, w = want["quat_xyzw"]
         np.testing.assert_allclose(image.qvec, [w, x, y, z], rtol=0, atol=1e-15)
-        np.testing.assert_allclose(image.R, pose.rotation.matrix(), rtol=0, atol=1e-14)
-        np.testing.assert_allclose(image.tvec, pose.translation, rtol=0, atol=1e-15)
-        np.testing.assert_allclose(image.cam_T_world[:3], pose.matrix(), rtol=0, atol=1e-14)
-        np.testing.assert_array_equal(image.xys, [p.xy for p in expected.points2D])
-        ids = [p.point3D_id if p.has_point3D() else -1 for p in expected.points2D]
-        np.testing.assert_array_equal(image.point3D_ids, ids)
+        np.testing.assert_allclose(image.R, want["R"], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(image.tvec, want["t"], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(image.cam_T_world[:3], want["cam_T_world"], rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(image.xys, want["xys"])
+        np.testing.assert_array_equal(image.point3D_ids, want["point3D_ids"])
         assert (image.point3D_ids[-3:] == -1).all()  # the keypoints left without a 3D point
-    assert sorted(model.points) == sorted(rec.points3D)
-    for point_id, expected in rec.points3D.items():
+    assert sorted(model.points) == sorted(expected["points"])
+    for point_id, want in expected["points"].items():
         point = model.points[point_id]
-        np.testing.assert_allclose(point.xyz, expected.xyz, rtol=1e-15, atol=0)
-        np.testing.assert_array_equal(point.rgb, expected.color)
-        assert point.error == pytest.approx(expected.error, rel=1e-15)
-        np.testing.assert_array_equal(point.image_ids, [e.image_id for e in expected.track.elements])
-        np.testing.assert_array_equal(point.point2D_idxs, [e.point2D_idx for e in expected.track.elements])
+        np.testing.assert_allclose(point.xyz, want["xyz"], rtol=1e-15, atol=0)
+        np.testing.assert_array_equal(point.rgb, want["rgb"])
+        assert point.error == pytest.approx(want["error"], rel=1e-15)
+        np.testing.assert_array_equal(point.image_ids, want["image_ids"])
+        np.testing.assert_array_equal(point.point2D_idxs, want["point2D_idxs"])
 
 
 def test_binary_preferred_when_both_and_a_folder_without_a_model_is_named(tmp_path):
-    rec = _reconstruction(n_images=3)
-    both = _write(rec, tmp_path / "both", "text")
-    rec.write_binary(str(both))
+    both = tmp_path / "both"
+    _model({both: ["text", "binary"]}, n_images=3)
     assert colmap_model_format(both) == "binary"
     (tmp_path / "sparse").mkdir()
     shutil.copytree(both, tmp_path / "sparse" / "0")
@@ -109,8 +74,8 @@ def test_binary_preferred_when_both_and_a_folder_without_a_model_is_named(tmp_pa
 
 @pytest.mark.parametrize("kind", ["text", "binary"])
 def test_an_unsupported_camera_model_is_named_with_its_camera_and_file(tmp_path, kind):
-    rec = _reconstruction(models=("PINHOLE", "OPENCV_FISHEYE"), n_images=3)
-    folder = _write(rec, tmp_path / kind, kind)
+    folder = tmp_path / kind
+    _model({folder: [kind]}, models=("PINHOLE", "OPENCV_FISHEYE"), n_images=3)
     with pytest.raises(MVSFormatError, match="camera 8 uses the camera model OPENCV_FISHEYE, which is not supported"):
         read_colmap_model(folder)
     try:
@@ -159,7 +124,8 @@ def test_hand_written_text_model_and_its_errors_name_file_and_line(tmp_path):
 
 
 def test_truncated_binary_files_are_named(tmp_path):
-    folder = _write(_reconstruction(n_images=3), tmp_path / "bin", "binary")
+    folder = tmp_path / "bin"
+    _model({folder: ["binary"]}, n_images=3)
     for name in ("cameras.bin", "images.bin", "points3D.bin"):
         data = (folder / name).read_bytes()
         (folder / name).write_bytes(data[:-5])

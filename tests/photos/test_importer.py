@@ -18,6 +18,8 @@ from mvsself.io.colmap import ColmapCamera
 from mvsself.photos import ImportParams, check_import_inputs, import_colmap, undistorted_intrinsics, undistortion_maps
 from mvsself.photos.importer import undistort_image
 
+from support import pycolmap_models
+
 ROOT = Path(__file__).resolve().parents[2]
 ORIGIN, UP = np.zeros(3), np.array([0.0, 0.0, 1.0])
 
@@ -189,11 +191,10 @@ def test_a_rerun_skips_what_is_done_and_another_import_is_refused(tmp_path):
 
 
 def test_a_binary_model_from_pycolmap_imports_like_its_text(tmp_path):
-    pycolmap = pytest.importorskip("pycolmap")
     model_dir, image_dir, _, _ = small_rig(tmp_path)
     binary = tmp_path / "binary"
     binary.mkdir()
-    pycolmap.Reconstruction(str(model_dir)).write_binary(str(binary))
+    pycolmap_models({"to_binary": str(model_dir), "out": str(binary)})
     params = ImportParams(min_points=10, n_sources=2)
     import_colmap(model_dir, image_dir, tmp_path / "out", "text", params, progress=False)
     import_colmap(binary, image_dir, tmp_path / "out", "binary", params, progress=False)

@@ -13,6 +13,7 @@ same with it at the centre, where the generator puts it: 0.045 deg; 20 views, re
 import ast
 import json
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from importlib.util import find_spec
@@ -234,6 +235,7 @@ def test_photographs_of_two_sizes_get_a_camera_each_and_one_layout(rendered, tmp
             image = image.resize((400, 300), Image.Resampling.BICUBIC)
         image.save(folder / name)
     summary = run_sfm(folder, tmp_path / "work", SfmParams(), progress=False)
+    assert "pycolmap" not in sys.modules  # the stages ran in processes of their own (no test imports it either)
     assert summary.n_registered == 8
     assert [(c["width"], c["height"], c["images"]) for c in summary.cameras] == [(320, 240, 6), (400, 300, 2)]
     imported = import_colmap(
@@ -242,6 +244,27 @@ def test_photographs_of_two_sizes_get_a_camera_each_and_one_layout(rendered, tmp
     assert imported.n_views == 8 and imported.image_size == (320, 240)
     errors = layout_errors(imported.scene_dir, rendered.truth, rendered.mean_depth)
     assert errors["rotation_mean_deg"] < 0.3 and errors["center_mean_pct_depth"] < 0.3  # measured 0.12, 0.15
+
+
+@needs_pycolmap
+def test_a_stages_error_in_its_process_is_raised_with_its_message_and_its_stage_left_unfinished(tmp_path):
+    folder = _photos(tmp_path / "noise", 3, size=(160, 120))  # noise shares no features: no model
+    with pytest.raises(RuntimeError, match=r"structure from motion of .*noise found no model of 3 or more"):
+        run_sfm(folder, tmp_path / "work", SfmParams(), progress=False)
+    assert sorted(p.name for p in (tmp_path / "work").iterdir()) == [".sfm.lock", ".sparse.tmp", "features", "matches"]
+    assert not (tmp_path / "work" / ".sparse.tmp" / "result.json").exists()
+
+
+@needs_pycolmap
+def test_a_stages_process_ended_by_a_signal_is_named_with_the_stage(tmp_path, monkeypatch):
+    crash = tmp_path / "crash.sh"  # stands in for the Python that runs the stage
+    crash.write_text("#!/bin/sh\nkill -SEGV $$\n")
+    crash.chmod(0o755)
+    monkeypatch.setattr(sys, "executable", str(crash))
+    with pytest.raises(
+        RuntimeError, match=r"features stage \(pycolmap\) ended with signal SIGSEGV in .*\.features\.tmp"
+    ):
+        run_sfm(_photos(tmp_path / "photos", 3), tmp_path / "work", SfmParams(), progress=False)
 
 
 def test_auto_matching_is_exhaustive_for_a_small_set_and_sequential_for_a_long_one():
@@ -363,8 +386,6 @@ def test_an_output_folder_holding_another_dataset_or_import_is_refused_unless_ov
 
 
 def test_a_missing_pycolmap_is_an_error_naming_the_extra(monkeypatch):
-    import sys
-
     from mvsself.photos import folder, sfm
 
     monkeypatch.setitem(sys.modules, "pycolmap", None)  # import pycolmap raises ImportError

@@ -1,4 +1,4 @@
-"""Structure from motion from a folder of photographs, with pycolmap in-process: COLMAP's sparse pipeline.
+"""Structure from motion from a folder of photographs, with pycolmap: COLMAP's sparse pipeline.
 
 Three stages, each a function from files to files in its own folder of the work folder ``work_dir``::
 
@@ -33,9 +33,14 @@ principal point is 10 px off the centre, refining it brings the relative rotatio
 views) and from 0.63 to 0.33 deg (its first 15); on the synthetic scene, whose principal point is exactly at
 the centre, it costs 0.08 deg at 10 views (0.045 -> 0.13) and nothing at 20 (0.045).
 
-pycolmap is imported when a stage runs (:func:`require_pycolmap`: a missing one is an ``ImportError`` naming
-``pip install 'mvsself[photos]'``). :func:`similarity_umeyama` and :func:`pose_errors` compare cameras with
-reference ones (bench/sfm_accuracy.py, tests/photos).
+**A process of its own.** Each stage runs pycolmap in a fresh Python process (``python -m mvsself.photos.sfm
+<stage folder>``, which imports no torch), never in the caller's: pycolmap and torch in one process can corrupt
+each other's memory (colmap/colmap#3477: torch imported first, ``free(): invalid pointer`` in the feature
+extraction; here CI's test run segfaulted a few tests after the structure-from-motion tests). The stage's
+request and result travel as JSON files in its temporary folder; its progress bar and COLMAP's log go to the
+caller's terminal. A missing pycolmap is an ``ImportError`` naming ``pip install 'mvsself[photos]'``, before any
+work. :func:`similarity_umeyama` and :func:`pose_errors` compare cameras with reference ones (bench/sfm_accuracy.py,
+tests/photos).
 """
 
 from __future__ import annotations
@@ -45,21 +50,26 @@ import json
 import logging
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mvsself.photos.folder import MIN_IMAGES, PHOTOS_EXTRA, PhotoFolder, scan_photo_folder
+from mvsself.photos.folder import MIN_IMAGES, PHOTOS_EXTRA, PhotoFolder, check_pycolmap, scan_photo_folder
 
 log = logging.getLogger(__name__)
 
 FORMAT = 1  # of the work folder's stages
 STAGES = ("features", "matches", "sparse")
 MARKER = "done.json"
+REQUEST, RESULT = "request.json", "result.json"  # a stage's child process: what to do, what it made
 SUMMARY = "sfm_summary.json"
 MATCHERS = ("auto", "exhaustive", "sequential")
 # the models mvsself.io.colmap reads (and the importer undistorts); tests/photos checks they agree
@@ -135,7 +145,8 @@ class SfmSummary:
 
 
 def require_pycolmap() -> Any:
-    """pycolmap, imported; an ``ImportError`` naming the extra when it is not installed."""
+    """pycolmap, imported (in a stage's child process only); an ``ImportError`` naming the extra when it is not
+    installed."""
     try:
         import pycolmap
     except ImportError as error:
@@ -154,27 +165,28 @@ def run_sfm(
     finished stages; writes and returns the summary. ``verbose``: COLMAP's own log too."""
     from mvsself.io import exclusive_lock
 
+    check_pycolmap()
     photos = photos if isinstance(photos, PhotoFolder) else scan_photo_folder(photos)
     params = params or SfmParams()
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    pycolmap = require_pycolmap()
-    level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = level if verbose else max(level, 2)  # COLMAP's errors only
-    try:
-        with exclusive_lock(work_dir / ".sfm.lock", f"running structure from motion in {work_dir}"):
-            return _run_locked(pycolmap, photos, work_dir, params, progress)
-    finally:
-        pycolmap.logging.minloglevel = level
+    with exclusive_lock(work_dir / ".sfm.lock", f"running structure from motion in {work_dir}"):
+        return _run_locked(photos, work_dir, params, progress, verbose)
 
 
-def _run_locked(pycolmap, photos: PhotoFolder, work_dir: Path, params: SfmParams, progress: bool) -> SfmSummary:
-    pycolmap.set_random_seed(params.seed)
+def _run_locked(photos: PhotoFolder, work_dir: Path, params: SfmParams, progress: bool, verbose: bool) -> SfmSummary:
     groups = photos.by_size()
     files = [(n, *photos.sizes[n], *_stat(photos.root / n)) for n in photos.names]
+    request = {
+        "root": str(photos.root),
+        "groups": [[w, h, names] for (w, h), names in groups.items()],
+        "params": asdict(params),
+        "progress": progress,
+        "verbose": verbose,
+    }
     features = {
         "format": FORMAT,
-        "pycolmap": pycolmap.__version__,
+        "pycolmap": version("pycolmap"),
         "folder": str(photos.root.resolve()),
         "images": files,
         "camera_model": params.camera_model,
@@ -182,14 +194,23 @@ def _run_locked(pycolmap, photos: PhotoFolder, work_dir: Path, params: SfmParams
         "max_features": params.max_features,
         "max_image_size": params.max_image_size,
     }
-    features_done = _stage(work_dir, "features", features, lambda tmp: _features(pycolmap, photos, params, tmp))
+
+    def extract(tmp: Path) -> dict:
+        for (width, height), names in groups.items():  # one extraction a size: a camera each
+            log.info("features: %d photographs of %dx%d", len(names), width, height)
+        return _in_child("features", request, tmp)
+
+    features_done = _stage(work_dir, "features", features, extract)
 
     matcher = params.resolved_matcher(len(photos.names))
     matches = {"features": features_done["fingerprint"], "matcher": matcher}
     if matcher == "sequential":
         matches["overlap"] = params.sequential_overlap
     matches_done = _stage(
-        work_dir, "matches", matches, lambda tmp: _matches(pycolmap, work_dir / "features", matcher, params, tmp)
+        work_dir,
+        "matches",
+        matches,
+        lambda tmp: _in_child("matches", {**request, "features": str(work_dir / "features"), "matcher": matcher}, tmp),
     )
 
     images_per_camera = [len(n) for n in groups.values()] if params.single_camera else [1]
@@ -206,7 +227,7 @@ def _run_locked(pycolmap, photos: PhotoFolder, work_dir: Path, params: SfmParams
         work_dir,
         "sparse",
         mapping,
-        lambda tmp: _mapping(pycolmap, photos, work_dir / "matches", params, refine_pp, tmp, progress),
+        lambda tmp: _in_child("sparse", {**request, "matches": str(work_dir / "matches"), "refine_pp": refine_pp}, tmp),
     )
 
     counts = sparse_done["counts"]
@@ -274,7 +295,48 @@ def _stage(work_dir: Path, name: str, params: dict, run: Callable[[Path], dict])
     return marker
 
 
-def _features(pycolmap, photos: PhotoFolder, params: SfmParams, tmp: Path) -> dict:
+def _in_child(stage: str, request: dict, tmp: Path) -> dict:
+    """The counts of stage ``stage`` run by a fresh Python process into ``tmp`` (the module docstring says
+    why); its error, or the signal that ended it, raised here as a ``RuntimeError``."""
+    (tmp / REQUEST).write_text(json.dumps({"stage": stage, **request}))
+    returncode = subprocess.run([sys.executable, "-m", "mvsself.photos.sfm", str(tmp)], check=False).returncode
+    result = _read_marker(tmp / RESULT)
+    (tmp / REQUEST).unlink()
+    (tmp / RESULT).unlink(missing_ok=True)
+    if returncode == 0 and "counts" in result:
+        return result["counts"]
+    if "error" in result:
+        raise RuntimeError(result["error"])
+    ended = f"signal {signal.Signals(-returncode).name}" if returncode < 0 else f"exit code {returncode}"
+    raise RuntimeError(f"structure from motion's {stage} stage (pycolmap) ended with {ended} in {tmp}")
+
+
+def _child_main(tmp: Path) -> int:
+    """A stage's child process: reads ``tmp/request.json``, runs the stage, writes ``tmp/result.json``."""
+    request = json.loads((tmp / REQUEST).read_text())
+    params = SfmParams(**request["params"])
+    try:
+        pycolmap = require_pycolmap()
+        if not request["verbose"]:
+            pycolmap.logging.minloglevel = max(pycolmap.logging.minloglevel, 2)  # COLMAP's errors only
+        pycolmap.set_random_seed(params.seed)
+        root = Path(request["root"])
+        if request["stage"] == "features":
+            counts = _features(pycolmap, root, request["groups"], params, tmp)
+        elif request["stage"] == "matches":
+            counts = _matches(pycolmap, Path(request["features"]), request["matcher"], params, tmp)
+        else:
+            n_images = sum(len(names) for _, _, names in request["groups"])
+            matches, refine_pp = Path(request["matches"]), request["refine_pp"]
+            counts = _mapping(pycolmap, root, n_images, matches, params, refine_pp, tmp, request["progress"])
+    except Exception as error:  # the caller raises it, with its message
+        (tmp / RESULT).write_text(json.dumps({"error": f"{type(error).__name__}: {error}"}))
+        return 1
+    (tmp / RESULT).write_text(json.dumps({"counts": counts}))
+    return 0
+
+
+def _features(pycolmap, root: Path, groups: list, params: SfmParams, tmp: Path) -> dict:
     database = tmp / "database.db"
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = params.camera_model
@@ -283,11 +345,10 @@ def _features(pycolmap, photos: PhotoFolder, params: SfmParams, tmp: Path) -> di
     extraction.max_image_size = params.max_image_size
     extraction.sift.max_num_features = params.max_features
     mode = pycolmap.CameraMode.SINGLE if params.single_camera else pycolmap.CameraMode.PER_IMAGE
-    for (width, height), names in photos.by_size().items():  # one extraction a size: a camera each
-        log.info("features: %d photographs of %dx%d", len(names), width, height)
+    for _, _, names in groups:
         pycolmap.extract_features(
             database,
-            photos.root,
+            root,
             image_names=names,
             camera_mode=mode,
             reader_options=reader,
@@ -299,8 +360,9 @@ def _features(pycolmap, photos: PhotoFolder, params: SfmParams, tmp: Path) -> di
         counts = {"images": db.num_images(), "cameras": db.num_cameras(), "keypoints": db.num_keypoints()}
     finally:
         db.close()
-    if counts["images"] != len(photos.names):
-        raise RuntimeError(f"COLMAP read {counts['images']} of the {len(photos.names)} photographs of {photos.root}")
+    n_images = sum(len(names) for _, _, names in groups)
+    if counts["images"] != n_images:
+        raise RuntimeError(f"COLMAP read {counts['images']} of the {n_images} photographs of {root}")
     return counts
 
 
@@ -325,7 +387,7 @@ def _matches(pycolmap, features: Path, matcher: str, params: SfmParams, tmp: Pat
 
 
 def _mapping(
-    pycolmap, photos: PhotoFolder, matches: Path, params: SfmParams, refine_pp: bool, tmp: Path, progress: bool
+    pycolmap, root: Path, n_images: int, matches: Path, params: SfmParams, refine_pp: bool, tmp: Path, progress: bool
 ) -> dict:
     from tqdm import tqdm
 
@@ -334,13 +396,13 @@ def _mapping(
     options.min_model_size = MIN_IMAGES
     options.num_threads = params.num_threads
     options.random_seed = params.seed
-    bar = tqdm(total=len(photos.names), desc="registering", unit="image", disable=not progress)
+    bar = tqdm(total=n_images, desc="registering", unit="image", disable=not progress)
     models_dir = tmp / "models"
     models_dir.mkdir()
     try:
         models = pycolmap.incremental_mapping(
             matches / "database.db",
-            photos.root,
+            root,
             models_dir,
             options=options,
             initial_image_pair_callback=lambda: bar.update(2),
@@ -351,7 +413,7 @@ def _mapping(
     sizes = {k: m.num_reg_images() for k, m in models.items()}
     if not sizes or max(sizes.values()) < MIN_IMAGES:
         raise RuntimeError(
-            f"structure from motion of {photos.root} found no model of {MIN_IMAGES} or more photographs "
+            f"structure from motion of {root} found no model of {MIN_IMAGES} or more photographs "
             f"(models of {sorted(sizes.values(), reverse=True)}): the photographs share too few matched features"
         )
     best = max(sizes, key=lambda k: (sizes[k], -k))
@@ -454,3 +516,7 @@ def pose_errors(cam_T_world: np.ndarray, ref_cam_T_world: np.ndarray) -> PoseErr
     cos = (np.trace(diff, axis1=-2, axis2=-1) - 1) / 2
     sin = np.linalg.norm(diff[:, [2, 0, 1], [1, 2, 0]] - diff[:, [1, 2, 0], [2, 0, 1]], axis=-1) / 2
     return PoseErrors(np.degrees(np.arctan2(sin, cos)), center, scale)  # exact near 0, unlike arccos
+
+
+if __name__ == "__main__":  # a stage's child process (_in_child)
+    sys.exit(_child_main(Path(sys.argv[1])))
