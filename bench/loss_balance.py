@@ -1,6 +1,7 @@
 """How strongly the self-training's two losses pull on the network: the gradient norm of the label loss and of
 the unsupervised synthesis loss (on the pixels without a label, and on every pixel) over a few training
-batches, and the ``pseudo.synthesis.weight`` that would give the synthesis term the label loss's pull.
+batches, and the ``pseudo.synthesis.weight`` that would give the synthesis term the label loss's pull, in scene
+units and in depth intervals (``pseudo.synthesis.unit``: the batches' mean scene interval).
 
 Adam divides each parameter's step by its gradient's running scale, so what the weight sets is the share of
 the two losses in the direction of a step, not its length: equal norms is where neither dominates.
@@ -51,12 +52,13 @@ def main(argv: list[str] | None = None) -> None:
     synthesis_loss = hydra.utils.instantiate(cfg.loss)
     params = [p for p in net.parameters() if p.requires_grad]
     norms: dict[str, list[float]] = {"labels": [], "synthesis, unlabelled": [], "synthesis, all": []}
-    unlabelled_share = []
+    unlabelled_share, intervals = [], []
     for i, batch in enumerate(datamodule.train_dataloader()):
         if i == args.batches:
             break
         out = forward_batch(net, batch)
         label = batch["depth"]
+        intervals.append(float(batch["scene_interval"].mean()))
         norms["labels"].append(gradient_norm(label_loss(out.depths, label, batch.get("depth_spread"))["total"], params))
         pixels = unlabelled_pixels(label, out.depths)
         unlabelled_share.append(float(pixels[0].float().mean()))
@@ -65,9 +67,16 @@ def main(argv: list[str] | None = None) -> None:
         norms["synthesis, all"].append(gradient_norm(synthesis_loss(out, batch["extrinsics"])["total"], params))
     n = len(norms["labels"])
     mean = {k: sum(v) / n for k, v in norms.items()}
+    interval = sum(intervals) / n
     print(f"{n} batches, pixels without a label at the finest level: {100 * sum(unlabelled_share) / n:.1f} %")
+    print(f"scene interval (mean of the batches): {interval:.4g} scene units")
     for name, value in mean.items():
-        balance = "" if name == "labels" else f"   weight for the labels' pull: {mean['labels'] / value:.3g}"
+        weight = mean["labels"] / value
+        balance = (
+            ""
+            if name == "labels"
+            else f"   weight for the labels' pull: {weight:.3g} (unit scene), {weight / interval:.3g} (unit interval)"
+        )
         print(f"gradient norm, {name:22s} {value:10.4g}{balance}")
 
 

@@ -101,6 +101,14 @@ class Scene:
     def lights(self) -> list[int]:
         return sorted(next(iter(self.views.values())).images)
 
+    @property
+    def depth_interval(self) -> float:
+        """The unit of the scene's lengths given in intervals: the median depth interval of its paired views'
+        cam files (:func:`mvsself.params.scene_interval`)."""
+        from mvsself.params import scene_interval
+
+        return scene_interval(self.views[v].camera for v in sorted(self.pairs))
+
 
 class MVSSample(TypedDict, total=False):
     """One reference view with its source views; see the module docstring for shapes."""
@@ -110,6 +118,7 @@ class MVSSample(TypedDict, total=False):
     extrinsics: Tensor
     depth_min: Tensor
     depth_max: Tensor
+    scene_interval: Tensor
     depth: Tensor
     depth_mask: Tensor
     depth_spread: Tensor

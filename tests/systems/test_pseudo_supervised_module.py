@@ -1,6 +1,7 @@
 """Self-training's loss: the labels' L1, and with ``synthesis_weight`` the unsupervised loss beside it on the
 pixels without a label (or on all)."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -43,16 +44,39 @@ def test_without_a_weight_the_synthesis_loss_is_not_built_and_the_loss_is_the_la
     assert torch.equal(module.training_step(batch, 0), PseudoDepthLoss()(out.depths, batch["depth"])["total"])
 
 
-def test_on_every_pixel_the_total_is_the_labels_plus_the_weighted_synthesis(tiny_synthetic):
+@pytest.mark.parametrize("unit", ["scene", "interval"])
+def test_on_every_pixel_the_total_is_the_labels_plus_the_weighted_synthesis(tiny_synthetic, unit):
     root, _ = tiny_synthetic
     batch = _batch(root)
-    module = _module(synthesis=SynthesisLoss(WEIGHTS), synthesis_weight=0.25, synthesis_where="all")
+    scene = parse_dtu_training_scan(root, 1, lights=[0])
+    interval = float(np.median([view.camera.depth_interval for view in scene.views.values()]))
+    assert batch["scene_interval"].tolist() == [pytest.approx(interval)]  # the median of its cam files' steps
+    module = _module(
+        synthesis=SynthesisLoss(WEIGHTS), synthesis_weight=0.25, synthesis_where="all", synthesis_unit=unit
+    )
     out = module(batch)
+    scale = interval if unit == "interval" else 1.0
     expected = (
         PseudoDepthLoss()(out.depths, batch["depth"])["total"]
-        + 0.25 * SynthesisLoss(WEIGHTS)(out, batch["extrinsics"])["total"]
+        + 0.25 * scale * SynthesisLoss(WEIGHTS)(out, batch["extrinsics"])["total"]
     )
     assert torch.allclose(module.training_step(batch, 0), expected, rtol=1e-6)
+
+
+def test_a_weight_in_intervals_balances_the_terms_alike_in_a_scene_1000_times_larger(tiny_synthetic):
+    root, _ = tiny_synthetic
+    batch = _batch(root)
+    module = _module(
+        synthesis=SynthesisLoss(WEIGHTS), synthesis_weight=0.25, synthesis_where="all", synthesis_unit="interval"
+    )
+    out = module(batch)
+    larger = {**batch, "scene_interval": 1000 * batch["scene_interval"]}
+    # the labels' L1 of a scene 1000 times larger is 1000 times larger; so is the synthesis term's weight
+    assert float(module.synthesis_scale(larger)) == pytest.approx(1000 * float(module.synthesis_scale(batch)), rel=1e-6)
+    assert float(module.synthesis_scale(batch)) == pytest.approx(batch["scene_interval"].item())
+    del batch["scene_interval"]
+    with pytest.raises(ValueError, match="needs the batch's scene_interval"):
+        module.with_synthesis(module.loss(out.depths, batch["depth"]), out, batch)
 
 
 def test_on_unlabelled_pixels_it_counts_each_level_s_pixels_without_a_label(tiny_synthetic):
@@ -90,6 +114,7 @@ def test_fully_labelled_views_leave_the_synthesis_term_nothing(tiny_synthetic):
         ({"synthesis_weight": -1.0}, "synthesis_weight must be >= 0"),
         ({"synthesis_weight": 1.0, "synthesis_where": "labelled"}, "synthesis_where must be one of"),
         ({"synthesis_weight": 1.0}, "needs a synthesis loss"),
+        ({"synthesis_weight": 1.0, "synthesis_unit": "metre"}, "synthesis_unit must be one of"),
     ],
 )
 def test_bad_synthesis_settings_fail_naming_them(kwargs, match):

@@ -117,10 +117,11 @@ class RoundsCallbackSchema:
 @dataclass
 class SynthesisTermSchema:
     """``pseudo.synthesis``: the unsupervised loss beside the labels while self-training
-    (``systems.PseudoSupervisedMVSModule``'s ``synthesis_weight`` and ``synthesis_where``)."""
+    (``systems.PseudoSupervisedMVSModule``'s ``synthesis_weight``, ``synthesis_where`` and ``synthesis_unit``)."""
 
     weight: float = MISSING
     where: str = MISSING
+    unit: str = MISSING
 
 
 @dataclass

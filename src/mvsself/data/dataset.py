@@ -91,6 +91,7 @@ class MVSDataset(Dataset):
         self.image_size = tuple(image_size) if image_size is not None else None
         self.depth_source, self.pseudo_dir = depth_source, pseudo_dir
         self.keys: list[SampleKey] = []
+        self.intervals = [scene.depth_interval for scene in scenes]  # each sample's scene_interval
         for index, scene in enumerate(scenes):
             scene_lights = (
                 [SINGLE_LIGHT] if scene.lights == [SINGLE_LIGHT] else [l for l in lights if l in scene.lights]
@@ -130,6 +131,7 @@ class MVSDataset(Dataset):
             "extrinsics": torch.stack(extrinsics).float(),
             "depth_min": torch.tensor(ref_camera.depth_min, dtype=torch.float32),
             "depth_max": torch.tensor(ref_camera.depth_max(), dtype=torch.float32),
+            "scene_interval": torch.tensor(self.intervals[key.scene], dtype=torch.float32),
             "view_ids": torch.tensor(view_ids),
             "scene": scene.name,
             "light": torch.tensor(key.light),

@@ -8,7 +8,7 @@ killed round resumes where it stopped.
 
 A length given in the scene's depth intervals (a part's ``unit: interval``: the filter's ``r_max``, the fusion's
 voxel, the surface's ``max_distance``, the labels' ``unchecked_spread`` and quality thresholds) is turned into
-scene units for each scene as its stage runs (:func:`scene_depth_interval`), so a scene in any units gets the
+scene units for each scene as its stage runs (``Scene.depth_interval``), so a scene in any units gets the
 same labels in its units.
 """
 
@@ -122,17 +122,12 @@ def scene_shift(
     return shift.estimate(depths, images, cameras, scene.pairs, interval, device)
 
 
-def scene_depth_interval(scene: Scene) -> float:
-    """The unit of a scene's lengths given in intervals: the median depth interval of its views' cam files."""
-    return scene_interval(scene.views[v].camera for v in sorted(scene.pairs))
-
-
 def for_scene(part, scene: Scene):
     """``part`` (a filter, fusion or surface) with its lengths in ``scene``'s own units: as it is where they
     are given in scene units, else resolved by the scene's depth interval."""
     if getattr(part, "unit", "scene") == "scene":
         return part
-    return part.for_scene(scene_depth_interval(scene))
+    return part.for_scene(scene.depth_interval)
 
 
 def manifest_params(part) -> dict:
@@ -527,7 +522,7 @@ class LabelStage(Stage[Scene, None]):
         """``unchecked_spread`` in the scene units of ``scene``."""
         if self.spread_unit == "scene":
             return self.unchecked_spread
-        interval = scene_depth_interval(next(s for s in self.scenes if s.name == scene))
+        interval = next(s for s in self.scenes if s.name == scene).depth_interval
         return in_scene_units(self.unchecked_spread, self.spread_unit, interval)
 
     def _keep_previous(self, scene: str, view: int, shape: tuple[int, int]) -> None:

@@ -88,7 +88,7 @@ def check_synthesis_term(cfg: DictConfig) -> None:
     initialisation trains for minutes."""
     node = cfg.system.pseudo_supervised
     try:
-        check_synthesis(node.synthesis_weight, node.synthesis_where)
+        check_synthesis(node.synthesis_weight, node.synthesis_where, node.synthesis_unit)
     except ValueError as error:
         raise ValueError(f"pseudo.synthesis: {error}") from None
 

@@ -33,11 +33,15 @@ min_spread: 0.5
 lr: 2.5e-4
 # The unsupervised loss (conf/loss) beside the labels while self-training, with this weight, on the pixels
 # without a label at each level (where: unlabelled) or on every pixel (all). 0: labels only, the paper's.
-# Its gradient is about 1/100 of the labels' L1 (a 450-step initialisation, bench/loss_balance.py): a weight
-# near 100 gives the two the same pull.
+# The weight's unit: interval (multiplied by the scene's depth interval, so that it balances the labels' L1, a
+# length, alike in a scene of any size) or scene (as given). On the built-in data (depth interval 3.286 mm) the
+# synthesis gradient on the pixels without a label is about 1/115 of the labels' L1 (bench/loss_balance.py):
+# 30.4 intervals = 100 mm give the two about the same pull. On since 2026-12-24 with the labels kept where the
+# fusion has depths (pseudo.labels.support_px): docs/results.md, "Labels where the fusion has depths".
 synthesis:
-  weight: 0.0
+  weight: 30.4
   where: unlabelled
+  unit: interval
 # Filtering (recon/filter.py): keep a depth seen consistently (depth re-projection error <= r_max: in `unit`,
 # or a fraction of the depth with relative: true) by more than n_min neighbour views
 # (callback.labeler.consistency: null = filtering off).

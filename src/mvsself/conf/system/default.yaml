@@ -27,6 +27,7 @@ pseudo_supervised:
   synthesis: ${loss}
   synthesis_weight: ${oc.select:pseudo.synthesis.weight,0.0}
   synthesis_where: ${oc.select:pseudo.synthesis.where,unlabelled}
+  synthesis_unit: ${oc.select:pseudo.synthesis.unit,scene}
   optimizer: ${optim.optimizer}
   scheduler: ${oc.select:optim.scheduler,null}
   depth_thresholds: ${depth_thresholds}

@@ -16,5 +16,7 @@ labels:
   edge_margin: null
   # no label farther than this many pixels (at the label's size) from a pixel of the view's own filtered depths:
   # Poisson spans the smoothest surface over a hole, and on a convex object that lies inside the object, behind
-  # the truth (docs/results.md, "Where the objects' lean comes from"); null: off, the paper's labels
-  support_px: null
+  # the truth (docs/results.md, "Where the objects' lean comes from"). 1 since 2026-12-24, with the synthesis
+  # loss on the pixels it leaves (pseudo.synthesis): docs/results.md, "Labels where the fusion has depths";
+  # null: the paper's labels
+  support_px: 1
