@@ -74,6 +74,9 @@ def test_a_weight_in_intervals_balances_the_terms_alike_in_a_scene_1000_times_la
     # the labels' L1 of a scene 1000 times larger is 1000 times larger; so is the synthesis term's weight
     assert float(module.synthesis_scale(larger)) == pytest.approx(1000 * float(module.synthesis_scale(batch)), rel=1e-6)
     assert float(module.synthesis_scale(batch)) == pytest.approx(batch["scene_interval"].item())
+    batch["scene_interval"] = torch.full_like(batch["scene_interval"], float("nan"))  # cam files without one
+    with pytest.raises(ValueError, match=r"needs positive depth intervals .*pseudo.synthesis.unit=scene"):
+        module.synthesis_scale(batch)
     del batch["scene_interval"]
     with pytest.raises(ValueError, match="needs the batch's scene_interval"):
         module.with_synthesis(module.loss(out.depths, batch["depth"]), out, batch)

@@ -59,6 +59,15 @@ def view_image(
     return image, camera
 
 
+def _depth_interval(scene: Scene) -> float:
+    """``scene.depth_interval``, or NaN for cam files without a positive one (only a length in intervals needs it,
+    and that use says so)."""
+    try:
+        return scene.depth_interval
+    except ValueError:
+        return float("nan")
+
+
 class MVSDataset(Dataset):
     """Reference views with their ``n_src_views`` best source views from ``pair.txt``.
 
@@ -91,7 +100,7 @@ class MVSDataset(Dataset):
         self.image_size = tuple(image_size) if image_size is not None else None
         self.depth_source, self.pseudo_dir = depth_source, pseudo_dir
         self.keys: list[SampleKey] = []
-        self.intervals = [scene.depth_interval for scene in scenes]  # each sample's scene_interval
+        self.intervals = [_depth_interval(scene) for scene in scenes]  # each sample's scene_interval
         for index, scene in enumerate(scenes):
             scene_lights = (
                 [SINGLE_LIGHT] if scene.lights == [SINGLE_LIGHT] else [l for l in lights if l in scene.lights]

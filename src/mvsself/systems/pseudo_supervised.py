@@ -102,4 +102,10 @@ class PseudoSupervisedMVSModule(MVSModule):
             return 1.0
         if "scene_interval" not in batch:
             raise ValueError("synthesis_unit='interval' needs the batch's scene_interval (each dataset sample has it)")
-        return batch["scene_interval"].to(batch["depth"].dtype).mean()
+        interval = batch["scene_interval"].to(batch["depth"].dtype).mean()
+        if not interval > 0:
+            raise ValueError(
+                f"synthesis_unit='interval' needs positive depth intervals in the cam files of {batch.get('scene')}: "
+                "give the weight in scene units (pseudo.synthesis.unit=scene)"
+            )
+        return interval
