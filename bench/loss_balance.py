@@ -7,11 +7,15 @@ Adam divides each parameter's step by its gradient's running scale, so what the 
 the two losses in the direction of a step, not its length: equal norms is where neither dominates.
 
     python bench/loss_balance.py RUN --weights RUN/checkpoints/unsup_final.pt --labels RUN/pseudo/round1/labels
+
+``--time`` also times a training step's forward and backward pass with the labels' loss alone and with the synthesis
+term on the unlabelled pixels beside it, the two alternating on the same batches (what the term costs a round).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import hydra
@@ -36,6 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--labels", type=Path, default=None, help="a round's labels/ folder (default: the truth)")
     parser.add_argument("--batches", type=int, default=8)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--time", action="store_true", help="time a step with and without the synthesis term")
     args = parser.parse_args(argv)
     cfg = OmegaConf.load(args.run / "config.yaml")
     L.seed_everything(args.seed, verbose=False)
@@ -78,6 +83,33 @@ def main(argv: list[str] | None = None) -> None:
             else f"   weight for the labels' pull: {weight:.3g} (unit scene), {weight / interval:.3g} (unit interval)"
         )
         print(f"gradient norm, {name:22s} {value:10.4g}{balance}")
+    if args.time:
+        time_steps(net, datamodule, label_loss, synthesis_loss, args.batches)
+
+
+def time_steps(net, datamodule, label_loss, synthesis_loss, batches: int) -> None:
+    """Mean seconds of a forward and backward pass, labels alone against labels + synthesis (unlabelled pixels),
+    alternating on each batch so that a change of the machine's load falls on both."""
+    seconds: dict[str, list[float]] = {"labels": [], "labels + synthesis": []}
+    for i, batch in enumerate(datamodule.train_dataloader()):
+        if i == batches:
+            break
+        for name in seconds:
+            net.zero_grad(set_to_none=True)
+            start = time.perf_counter()
+            out = forward_batch(net, batch)
+            loss = label_loss(out.depths, batch["depth"], batch.get("depth_spread"))["total"]
+            if name != "labels":
+                loss = (
+                    loss
+                    + synthesis_loss(out, batch["extrinsics"], unlabelled_pixels(batch["depth"], out.depths))["total"]
+                )
+            loss.backward()
+            seconds[name].append(time.perf_counter() - start)
+    mean = {k: sum(v[1:]) / max(1, len(v) - 1) for k, v in seconds.items()}  # the first batch warms up
+    for name, value in mean.items():
+        print(f"step (forward + backward), {name:18s} {value:7.3f} s")
+    print(f"the synthesis term's cost: x{mean['labels + synthesis'] / mean['labels']:.2f} a step")
 
 
 if __name__ == "__main__":
