@@ -32,6 +32,8 @@ from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
+from mvsself.params import scene_interval
+
 if TYPE_CHECKING:  # annotations only: the data contract and the file readers import without torch
     from torch import Tensor
 
@@ -105,8 +107,6 @@ class Scene:
     def depth_interval(self) -> float:
         """The unit of the scene's lengths given in intervals: the median depth interval of its paired views'
         cam files (:func:`mvsself.params.scene_interval`)."""
-        from mvsself.params import scene_interval
-
         return scene_interval(self.views[v].camera for v in sorted(self.pairs))
 
 

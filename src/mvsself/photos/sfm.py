@@ -320,13 +320,13 @@ def _child_main(tmp: Path) -> int:
         if not request["verbose"]:
             pycolmap.logging.minloglevel = max(pycolmap.logging.minloglevel, 2)  # COLMAP's errors only
         pycolmap.set_random_seed(params.seed)
-        root = Path(request["root"])
+        root, groups = Path(request["root"]), request["groups"]
+        n_images = sum(len(names) for _, _, names in groups)
         if request["stage"] == "features":
-            counts = _features(pycolmap, root, request["groups"], params, tmp)
+            counts = _features(pycolmap, root, groups, n_images, params, tmp)
         elif request["stage"] == "matches":
             counts = _matches(pycolmap, Path(request["features"]), request["matcher"], params, tmp)
         else:
-            n_images = sum(len(names) for _, _, names in request["groups"])
             matches, refine_pp = Path(request["matches"]), request["refine_pp"]
             counts = _mapping(pycolmap, root, n_images, matches, params, refine_pp, tmp, request["progress"])
     except Exception as error:  # the caller raises it, with its message
@@ -336,7 +336,7 @@ def _child_main(tmp: Path) -> int:
     return 0
 
 
-def _features(pycolmap, root: Path, groups: list, params: SfmParams, tmp: Path) -> dict:
+def _features(pycolmap, root: Path, groups: list, n_images: int, params: SfmParams, tmp: Path) -> dict:
     database = tmp / "database.db"
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = params.camera_model
@@ -360,7 +360,6 @@ def _features(pycolmap, root: Path, groups: list, params: SfmParams, tmp: Path) 
         counts = {"images": db.num_images(), "cameras": db.num_cameras(), "keypoints": db.num_keypoints()}
     finally:
         db.close()
-    n_images = sum(len(names) for _, _, names in groups)
     if counts["images"] != n_images:
         raise RuntimeError(f"COLMAP read {counts['images']} of the {n_images} photographs of {root}")
     return counts
