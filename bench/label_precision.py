@@ -15,9 +15,11 @@ within ``--edge-radius`` pixels) and the rest: is the error where surfaces meet,
 ``--objects`` (the built-in generator's data only) splits it into the objects and the ground, from the
 generator's own geometry ray-cast into each training view. ``--support`` splits the labels by how far (pixels,
 chessboard, at the label size) each lies from the view's own fused depths: where the surface Poisson spans over
-a hole is all a label has (``pseudo.labels.support_px`` keeps the labels within that many pixels).
+a hole is all a label has (``pseudo.labels.support_px`` keeps the labels within that many pixels). ``--check``
+splits the labels by what the photometric check (``pseudo/check=photometric``, :mod:`mvsself.recon.photo_check`,
+its default values) makes of them, kept or dropped: of a run that kept every label, what the check would drop.
 
-    python bench/label_precision.py outputs/pipeline/<date>_<time> [--regions] [--objects] [--support]
+    python bench/label_precision.py outputs/pipeline/<date>_<time> [--regions] [--objects] [--support] [--check]
 """
 
 from __future__ import annotations
@@ -31,12 +33,14 @@ import torch
 from omegaconf import OmegaConf
 from scipy.ndimage import distance_transform_cdt, maximum_filter, minimum_filter
 
+from mvsself.data.dataset import view_image
 from mvsself.data.synthetic.generator import GeneratorConfig, build_rig, objects_seen, scan_objects
 from mvsself.data.synthetic.textures import load_texture_photo
 from mvsself.data.transforms import resize_depth
 from mvsself.geometry.cameras import scale_intrinsics
 from mvsself.io import read_pfm
 from mvsself.pseudo import RoundLayout
+from mvsself.recon import PhotometricCheck
 from mvsself.recon.render import RaycastScene
 
 THRESHOLDS = (0.5, 1.0, 2.0)
@@ -100,6 +104,24 @@ def round_maps(round_: RoundLayout, scene, view: int, label: np.ndarray) -> dict
     return maps
 
 
+def check_set(cfg) -> str:
+    """The images the run's labels were inferred from: those the check matches on, as in the round."""
+    return cfg.pseudo.callback.labeler.inference.image_set
+
+
+def photographs(cfg, datamodule, scene) -> tuple[dict[int, torch.Tensor], dict]:
+    """Every view's gray image of the check's set under the round's light (as the labeler chooses it), and its
+    camera."""
+    light = cfg.pseudo.callback.labeler.inference.light
+    if light is None:
+        light = next((light for light in datamodule.lights["test"] if light in scene.lights), scene.lights[0])
+    gray, cameras = {}, {}
+    for v, view in scene.views.items():
+        image, cameras[v] = view_image(view, light, check_set(cfg))
+        gray[v] = torch.as_tensor(image).float().mean(-1)[None, None]
+    return gray, cameras
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="a pipeline or task=self_train run folder (with config.yaml)")
@@ -108,6 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--edge-step", type=float, default=0.02, help="a depth step, as a share of the depth")
     parser.add_argument("--objects", action="store_true", help="split into objects and ground (built-in data only)")
     parser.add_argument("--support", action="store_true", help="the labels by distance from the view's fused depths")
+    parser.add_argument("--check", action="store_true", help="the labels the photometric check keeps and drops")
     args = parser.parse_args(argv)
     cfg = OmegaConf.load(args.run / "config.yaml")
     if args.objects and "generator" not in cfg.data:
@@ -121,7 +144,9 @@ def main(argv: list[str] | None = None) -> None:
         own: dict[str, list] = {}
         regions: dict[str, dict[str, list]] = {}
         by_support: dict[str, list] = {}
+        by_check: dict[str, list] = {}
         for scene in datamodule.scenes("train"):
+            check_images = photographs(cfg, datamodule, scene) if args.check else None
             for v in sorted(scene.pairs):
                 label_path = RoundLayout(round_dir).label(scene.name, v)
                 if scene.views[v].depth is None or not label_path.is_file():
@@ -155,6 +180,17 @@ def main(argv: list[str] | None = None) -> None:
                         for bin_name, (low, high) in SUPPORT_BINS.items():
                             near = (distance >= low) & (distance <= high)
                             by_support.setdefault(f"{part}{bin_name} px", []).append((label - gt)[where & near])
+                if check_images is not None:
+                    gray, cameras = check_images
+                    sources = [s for s, _ in scene.pairs[v]]
+                    dropped = PhotometricCheck(image_set=check_set(cfg)).contradicted(label, v, gray, cameras, sources)
+                    labelled = (label > 0) & (gt > 0)
+                    parts = {"all": labelled}
+                    if objects is not None:
+                        parts = {"objects": labelled & on_object, "ground": labelled & ~on_object}
+                    for part, where in parts.items():
+                        by_check.setdefault(f"{part}, kept", []).append((label - gt)[where & ~dropped])
+                        by_check.setdefault(f"{part}, dropped", []).append((label - gt)[where & dropped])
         print(f"\n## {args.run.name} {round_dir.name}")
         print("| map | support | pixels | mean | median | bias | median bias | <=0.5 | <=1 | <=2 |\n|" + "---|" * 10)
         for support, table in (("shared", shared), ("own", own), *regions.items()):
@@ -172,6 +208,14 @@ def main(argv: list[str] | None = None) -> None:
                     share = 100 * s["pixels"] / total
                     cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
                     print(f"| {key} | {share:.1f} % | {cells} |")
+        if by_check:
+            total = sum(np.concatenate(parts).size for parts in by_check.values())
+            print("\n| labels, photometric check | share | mean | median bias | <=2 |\n|---|---|---|---|---|")
+            for key, parts in by_check.items():
+                s = summarise(np.concatenate(parts).astype(np.float64))
+                if s["pixels"]:
+                    cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
+                    print(f"| {key} | {100 * s['pixels'] / total:.1f} % | {cells} |")
 
 
 if __name__ == "__main__":

@@ -28,10 +28,12 @@ def test_the_fast_listing_equals_hydras_for_app_and_hydra_groups():
         for keep in (_is_hydra_group, lambda g: not _is_hydra_group(g)):  # Hydra's: seconds each
             assert cli_help.format_group_options(groups, keep) == hydra.format_config_groups(keep)
     assert groups["experiment/ablation/filtering"] == ["off", "on"]
-    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "label_shift", "mesh_labels"]
+    schemas = ["consistency", "consistency_labels", "fusion", "generator", "inference", "label_check", "label_shift"]
+    schemas += ["mesh_labels"]
     assert groups["schema"] == [*schemas, "photos", "pseudo", "surface"]
     assert groups["pseudo/labels"] == ["consistency", "mesh", "soft"]
     assert groups["pseudo/shift"] == ["none", "photometric"]
+    assert groups["pseudo/check"] == ["none", "photometric"]
     assert "hydra/launcher" in groups and "trainer/base" in groups
 
 
@@ -65,10 +67,11 @@ def test_help_lists_user_groups_and_prints_the_overridden_config(tmp_path):
         "mygroup/sub: two",
         "viasearchpath: three",
         "experiment/ablation/filtering: off, on",
-        "schema: consistency, consistency_labels, fusion, generator, inference, label_shift, mesh_labels, photos, "
-        "pseudo, surface",
+        "schema: consistency, consistency_labels, fusion, generator, inference, label_check, label_shift, mesh_labels, "
+        "photos, pseudo, surface",
         "pseudo/labels: consistency, mesh, soft",
         "pseudo/shift: none, photometric",
+        "pseudo/check: none, photometric",
         "== Config ==",
         "    r_max: 3.0",
     ):

@@ -121,12 +121,13 @@ def test_a_bad_unseen_scene_is_named_before_any_work(overrides, error, tmp_path)
     assert not (tmp_path / "data").exists() and not (tmp_path / "run" / "checkpoints").exists()
 
 
-def test_a_labels_shift_on_images_the_data_lacks_is_named_before_any_work(scan24_root, tmp_path):
-    overrides = ["experiment=scan24_cpu", f"paths.shared_dir={scan24_root.parent.parent}", "pseudo/shift=photometric"]
+@pytest.mark.parametrize("part", ["shift", "check"])
+def test_a_labels_shift_or_check_on_images_the_data_lacks_is_named_before_any_work(part, scan24_root, tmp_path):
+    overrides = ["experiment=scan24_cpu", f"paths.shared_dir={scan24_root.parent.parent}", f"pseudo/{part}=photometric"]
     with initialize_config_dir(str(CONF), version_base="1.3"):
-        cfg = compose("config", [*overrides, "pseudo.shift.image_set=hr"])  # the photographs have no second set
-        inferred_from = compose("config", overrides).pseudo.callback.labeler.shift.image_set
+        cfg = compose("config", [*overrides, f"pseudo.{part}.image_set=hr"])  # the photographs have no second set
+        inferred_from = compose("config", overrides).pseudo.callback.labeler[part].image_set
     assert inferred_from == "train"  # the preset's labels are inferred from the photographs themselves
-    with pytest.raises(FileNotFoundError, match=r"pseudo.shift.image_set='hr': scan24 view 0 has no high-resolution"):
+    with pytest.raises(FileNotFoundError, match=rf"pseudo.{part}.image_set='hr': scan24 view 0 has no high-resolution"):
         run_task(cfg, tmp_path / "run")
     assert not (tmp_path / "run" / "checkpoints").exists()

@@ -268,6 +268,40 @@ class LabelShiftParams:
             raise ValueError(f"image_set must be 'hr' or 'train', got {self.image_set!r}")
 
 
+@dataclass(frozen=True)
+class LabelCheckParams:
+    """Each label dropped where the photographs prefer another depth along its ray (see
+    :mod:`mvsself.recon.photo_check`): over depths that move its projection into the sources by up to +-``search``
+    pixels (of the ``image_set`` images, on average over the sources) in ``2 * steps + 1`` depths, the lowest
+    matching cost (1 - ZNCC of ``window`` x ``window`` patches with the best ``n_src_views`` sources) lies more than
+    ``tolerance`` pixels from the label and below the label's own cost by more than ``min_gap``. A label the
+    photographs cannot judge (a flat cost, no source seeing its patch) stays."""
+
+    search: float = 1.0
+    steps: int = 8
+    tolerance: float = 0.25
+    min_gap: float = 0.01
+    window: int = 5
+    n_src_views: int = 4
+    image_set: str = "hr"
+
+    def __post_init__(self) -> None:
+        if not self.search > 0:
+            raise ValueError(f"search must be positive (pixels), got {self.search}")
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1 (depths on each side of the label), got {self.steps}")
+        if not 0 <= self.tolerance < self.search:
+            raise ValueError(f"tolerance must be >= 0 and below search ({self.search} px), got {self.tolerance}")
+        if self.min_gap < 0:
+            raise ValueError(f"min_gap must be >= 0 (of 1 - ZNCC), got {self.min_gap}")
+        if self.window < 3 or self.window % 2 == 0:
+            raise ValueError(f"window must be an odd number of pixels >= 3, got {self.window}")
+        if self.n_src_views < 1:
+            raise ValueError(f"n_src_views must be >= 1, got {self.n_src_views}")
+        if self.image_set not in ("hr", "train"):
+            raise ValueError(f"image_set must be 'hr' or 'train', got {self.image_set!r}")
+
+
 @dataclass
 class GeneratorConfig:
     """Every size and knob of the synthetic data (scene units are DTU-like millimetres)."""

@@ -1,5 +1,6 @@
 """Lengths in depth intervals follow the data's units: the same scene in units 1000 times smaller gets the same
-pseudo labels, 1000 times larger (structure from motion has no unit: an imported reconstruction may be in any)."""
+pseudo labels (shifted and checked by the photographs alike), 1000 times larger (structure from motion has no
+unit: an imported reconstruction may be in any)."""
 
 import dataclasses
 import shutil
@@ -10,7 +11,7 @@ import pytest
 from mvsself.io import read_cam_file, read_pfm, write_cam_file, write_pfm
 from mvsself.params import scene_interval
 from mvsself.pseudo import Fusion, Inference, MeshLabels, PseudoLabeler
-from mvsself.recon import ConsistencyFilter, PhotometricShift, PoissonSurface
+from mvsself.recon import ConsistencyFilter, PhotometricCheck, PhotometricShift, PoissonSurface
 
 from support import OracleNet, tiny_datamodule
 
@@ -62,6 +63,7 @@ def _labeler() -> PseudoLabeler:
         label_thresholds=(0.5, 2.0),
         label_thresholds_unit="interval",
         shift=PhotometricShift(max_shift=1.0, steps=4, image_set="train"),
+        check=PhotometricCheck(image_set="hr"),
     )
 
 
@@ -77,7 +79,9 @@ def test_a_scene_1000_times_larger_gets_the_labels_1000_times_larger(tiny_synthe
         SCALE * scene_interval(v.camera for v in scene.views.values())
     )
     # the metrics in intervals and shares are the same numbers; those in scene units 1000 times larger
-    assert small.metrics["coverage"] > 0.7 and small.metrics["within_2"] > 0.95  # good labels, not empty ones
+    # good labels, not empty ones (the photometric check drops a fifth of the oracle's mesh labels at these 128x96
+    # images: their worst, 2.7 units off on average against the kept ones' 0.6, and some good ones with them)
+    assert small.metrics["coverage"] > 0.5 and small.metrics["within_2"] > 0.95
     for key in ("kept_fraction", "coverage", "within_0.5", "within_2"):
         assert big.metrics[key] == pytest.approx(small.metrics[key], abs=LABELLED_DIFFER), key
     assert big.metrics["points"] == pytest.approx(small.metrics["points"], rel=LABELLED_DIFFER)
@@ -92,7 +96,7 @@ def test_a_scene_1000_times_larger_gets_the_labels_1000_times_larger(tiny_synthe
         )
         both = (label > 0) & (scaled > 0)
         differ, pixels = differ + int(((label > 0) != (scaled > 0)).sum()), pixels + label.size
-        assert both.mean() > 0.5
+        assert both.mean() > 0.4
         tolerance = RTOL * label[both]
         np.testing.assert_array_less(np.abs(scaled[both] / SCALE - label[both]), tolerance)
         np.testing.assert_array_less(np.abs(scaled_spread[both] / SCALE - spread[both]), tolerance)

@@ -284,6 +284,34 @@ def test_label_configs_compose_and_a_loss_that_needs_a_spread_needs_labels_with_
             check_label_loss(cfg, labels.spread)
 
 
+def test_the_labels_check_is_on_by_default_and_chosen_from_the_command_line():
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from mvsself.recon import PhotometricCheck
+
+    from support import CONF
+
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        default = compose("config")
+        paper = compose("config", overrides=["pseudo/check=none"])
+        checked = compose("config", overrides=["pseudo/check=photometric", "pseudo.check.tolerance=0.5"])
+        lri = compose(
+            "config", overrides=["pseudo/check=photometric", "pseudo.callback.labeler.inference.image_set=train"]
+        )
+        with pytest.raises(Exception, match="min_gap"):
+            compose("config", overrides=["pseudo/check=photometric", "pseudo.check.min_gap=small"])
+    assert instantiate(default.pseudo.callback.labeler).check == PhotometricCheck()
+    assert paper.pseudo.check is None and instantiate(paper.pseudo.callback.labeler).check is None
+    labeler = instantiate(checked.pseudo.callback.labeler)
+    assert labeler.check == PhotometricCheck(tolerance=0.5) and labeler.check.image_set == "hr"
+    assert instantiate(lri.pseudo.callback.labeler).check.image_set == "train"
+    assert (
+        _labeler(check=labeler.check, per_round={"check": {"tolerance": [0.5, 0.1]}}).for_round(2).check.tolerance
+        == 0.1
+    )
+
+
 def test_the_labels_shift_is_on_by_default_and_set_from_the_command_line():
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate

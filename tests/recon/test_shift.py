@@ -1,10 +1,12 @@
-"""The per-scene label shift chosen by the photographs (recon/shift.py): analytic renders of a textured plane."""
+"""The per-scene label shift chosen by the photographs (recon/shift.py) and the per-pixel check of the labels
+(recon/photo_check.py): analytic renders of a textured plane."""
 
 import numpy as np
 import pytest
+import torch
 
-from mvsself.params import LabelShiftParams
-from mvsself.recon import PhotometricShift
+from mvsself.params import LabelCheckParams, LabelShiftParams
+from mvsself.recon import PhotometricCheck, PhotometricShift
 from mvsself.types import Camera
 
 WIDTH, HEIGHT, FOCAL = 96, 72, 300.0  # a pixel is 1.7 scene units on the plane
@@ -126,3 +128,82 @@ def test_test_time_views_are_moved_by_the_shift_their_photographs_prefer():
     for v, view in moved.items():
         np.testing.assert_allclose(view.depth, views[v].depth + np.float32(estimate.shift), rtol=0, atol=1e-4)
         assert view.image is views[v].image and view.depth.dtype == np.float32
+
+
+# The depth step that moves view 0's projections one pixel on average over its sources (disparity f b / z, so a
+# step of z^2 / (f b)); the check's search and tolerance are in these pixels.
+PIXEL = PLANE_Z**2 / (FOCAL * np.mean([np.hypot(*CENTRES[s]) for s, _ in PAIRS[0]]))
+
+
+def _gray(images: dict[int, np.ndarray]) -> dict[int, torch.Tensor]:
+    return {v: torch.as_tensor(image).mean(-1)[None, None] for v, image in images.items()}
+
+
+def _contradicted(depths, images, cameras, view: int = 0, check: PhotometricCheck | None = None) -> np.ndarray:
+    sources = [s for s, _ in PAIRS[view]]
+    check = PhotometricCheck() if check is None else check
+    return check.contradicted(depths[view], view, _gray(images), cameras, sources)
+
+
+def test_labels_on_the_surface_are_not_contradicted():
+    depths, images, cameras = _scene()
+    contradicted = _contradicted(depths, images, cameras)
+    assert contradicted.shape == depths[0].shape and contradicted.dtype == bool
+    assert contradicted.mean() < 0.01
+
+
+def test_a_patch_off_the_surface_is_contradicted_and_the_rest_kept():
+    depths, images, cameras = _scene()
+    off = np.zeros_like(depths[0], bool)
+    off[20:50, 30:70] = True
+    leaning = dict(depths)
+    leaning[0] = np.where(off, depths[0] + 0.7 * PIXEL, depths[0]).astype(np.float32)
+    contradicted = _contradicted(leaning, images, cameras)
+    inner = np.zeros_like(off)
+    inner[23:47, 33:67] = True  # the patch less the window's reach into the surface around it
+    assert contradicted[inner].mean() > 0.95
+    assert contradicted[~off].mean() < 0.02
+
+
+def test_labels_within_the_tolerance_are_kept():
+    depths, images, cameras = _scene()
+    near = {v: d + 0.1 * PIXEL for v, d in depths.items()}  # within the tolerance, 0.25 px
+    assert _contradicted(near, images, cameras).mean() < 0.01
+    far = {v: d + 0.6 * PIXEL for v, d in depths.items()}
+    assert _contradicted(far, images, cameras).mean() > 0.8
+
+
+def test_labels_at_half_the_image_size_are_checked_on_the_images():
+    depths, images, cameras = _scene(label_scale=0.5)
+    assert depths[0].shape == (HEIGHT // 2, WIDTH // 2)
+    assert _contradicted(depths, images, cameras).mean() < 0.01
+    leaning = {v: d + 0.7 * PIXEL for v, d in depths.items()}
+    assert _contradicted(leaning, images, cameras).mean() > 0.8
+
+
+def test_what_the_photographs_cannot_judge_stays():
+    depths, images, cameras = _scene()
+    leaning = {v: d + 0.7 * PIXEL for v, d in depths.items()}
+    flat = {v: np.full_like(image, 0.5) for v, image in images.items()}  # no texture: every depth looks alike
+    assert not _contradicted(leaning, flat, cameras).any()
+    assert not PhotometricCheck().contradicted(leaning[0], 0, _gray(images), cameras, []).any()
+    holes = np.where(np.arange(WIDTH) < WIDTH // 2, 0, leaning[0]).astype(np.float32)
+    contradicted = _contradicted({**leaning, 0: holes}, images, cameras)
+    assert not contradicted[:, : WIDTH // 2].any() and contradicted[:, WIDTH // 2 :].mean() > 0.5
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("search", 0),
+        ("steps", 0),
+        ("tolerance", 1.0),
+        ("min_gap", -0.1),
+        ("window", 4),
+        ("n_src_views", 0),
+        ("image_set", "full"),
+    ],
+)
+def test_bad_check_parameters_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        LabelCheckParams(**{field: value})

@@ -28,6 +28,7 @@ from mvsself.params import (
     Fusion,
     GeneratorConfig,
     Inference,
+    LabelCheckParams,
     LabelShiftParams,
     MeshLabelsParams,
     PoissonParams,
@@ -82,6 +83,7 @@ ConsistencyLabelsSchema = schema_of(
     ConsistencyLabelsParams, "mvsself.pseudo.ConsistencyLabels", "ConsistencyLabelsSchema"
 )
 LabelShiftSchema = schema_of(LabelShiftParams, "mvsself.recon.PhotometricShift", "LabelShiftSchema")
+LabelCheckSchema = schema_of(LabelCheckParams, "mvsself.recon.PhotometricCheck", "LabelCheckSchema")
 
 
 @dataclass
@@ -98,6 +100,7 @@ class LabelerSchema:
     labels: Any = MISSING  # a MeshLabelsSchema or ConsistencyLabelsSchema node (conf/pseudo/labels)
     per_round: dict[str, Any] = MISSING
     shift: LabelShiftSchema | None = MISSING  # null: the labels as made (conf/pseudo/shift)
+    check: LabelCheckSchema | None = MISSING  # null: every label kept (conf/pseudo/check)
 
 
 @dataclass
@@ -141,6 +144,7 @@ class PseudoSchema:
     labels: Any = MISSING  # its schema comes with its file in conf/pseudo/labels
     per_round: dict[str, Any] = MISSING
     shift: LabelShiftSchema | None = MISSING  # its file in conf/pseudo/shift
+    check: LabelCheckSchema | None = MISSING  # its file in conf/pseudo/check
     callback: RoundsCallbackSchema = MISSING
 
 
@@ -185,6 +189,7 @@ SCHEMAS = {
     "mesh_labels": MeshLabelsSchema,
     "consistency_labels": ConsistencyLabelsSchema,
     "label_shift": LabelShiftSchema,
+    "label_check": LabelCheckSchema,
     "pseudo": PseudoSchema,
     "photos": PhotosSchema,
 }

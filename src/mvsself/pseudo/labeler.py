@@ -43,6 +43,7 @@ from mvsself.pseudo.stages import (
 )
 from mvsself.pseudo.strategies import LabelStrategy, MeshLabels, RoundParts
 from mvsself.recon.filter import ConsistencyFilter
+from mvsself.recon.photo_check import PhotometricCheck
 from mvsself.recon.shift import PhotometricShift
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
@@ -71,7 +72,7 @@ def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int
 
 
 # the parts of a labeler whose fields ``per_round`` may set round by round
-PARTS = ("inference", "consistency", "fusion", "surface", "labels", "shift")
+PARTS = ("inference", "consistency", "fusion", "surface", "labels", "shift", "check")
 
 
 class PseudoLabeler:
@@ -98,16 +99,17 @@ class PseudoLabeler:
         per_round: Mapping[str, Mapping[str, Sequence]] | None = None,
         shift: PhotometricShift | None = None,
         label_thresholds_unit: str = "scene",
+        check: PhotometricCheck | None = None,
     ) -> None:
         check_unit(label_thresholds_unit, "label_thresholds_unit")
-        self.inference, self.fusion, self.surface, self.shift = inference, fusion, surface, shift
+        self.inference, self.fusion, self.surface, self.shift, self.check = inference, fusion, surface, shift, check
         self.label_thresholds_unit = label_thresholds_unit
         self.labels = MeshLabels() if labels is None else labels
         self.consistency: DepthFilter = KeepAll() if consistency is None else consistency
         self.label_thresholds = tuple(label_thresholds)
         self.per_round = {part: {k: list(v) for k, v in fields.items()} for part, fields in (per_round or {}).items()}
         self._parts = {"inference": inference, "consistency": consistency, "fusion": fusion, "surface": surface}
-        self._parts |= {"labels": self.labels, "shift": shift}
+        self._parts |= {"labels": self.labels, "shift": shift, "check": check}
         for part, fields in self.per_round.items():
             if part not in PARTS:
                 raise ValueError(f"per_round sets the fields of {PARTS}, got {part!r}")
@@ -192,6 +194,7 @@ class PseudoLabeler:
             self.shift,
             device,
             thresholds_unit=self.label_thresholds_unit,
+            check=self.check,
         )
         return [infer, filtered, *self.labels.stages(parts)]
 

@@ -51,6 +51,7 @@ from mvsself.pseudo.runner import Stage, unwritten
 from mvsself.recon.filter import DepthMaps, FusedView, Pairs
 from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
+from mvsself.recon.photo_check import PhotometricCheck
 from mvsself.recon.render import RaycastScene
 from mvsself.recon.shift import PhotometricShift, ShiftEstimate
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
@@ -393,6 +394,7 @@ class LabelStage(Stage[Scene, None]):
     light: int | None = None  # the images the shift is chosen on (the round's light)
     edge_margin: int | None = None  # no label within this many pixels of the label's own depth edges (None: off)
     support_px: int | None = None  # no mesh label farther than this from the view's filtered depths (None: off)
+    check: PhotometricCheck | None = None  # no label where the photographs prefer another depth (None: off)
     device: torch.device | str = "cpu"
     spread_unit: str = "scene"  # unchecked_spread's: "scene" or "interval"
     thresholds_unit: str = "scene"  # the quality thresholds': "scene" or "interval"
@@ -402,6 +404,8 @@ class LabelStage(Stage[Scene, None]):
         check_unit(self.thresholds_unit, "the label thresholds' unit")
         if self.shift is not None and self.light is None:
             raise ValueError("labels with a photometric shift need the round's light (LabelStage(light=...))")
+        if self.check is not None and self.light is None:
+            raise ValueError("labels with a photometric check need the round's light (LabelStage(light=...))")
         if self.spread and not self.filter.spread:
             raise ValueError("labels with a spread need the filter stage to write spreads (FilterStage(spread=True))")
         if self.spread and self.mlf and self.unchecked_spread is None:
@@ -423,7 +427,8 @@ class LabelStage(Stage[Scene, None]):
         # each only when set: older rounds' fingerprints stay
         edges = {"edge_margin": self.edge_margin} if self.edge_margin is not None else {}
         support = {"support_px": self.support_px} if self.support_px is not None else {}
-        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift, **edges, **support}
+        check = {"check": asdict(self.check)} if self.check is not None else {}
+        return {"mlf": self.mlf, "training_size": self.training_size, **spread, **shift, **edges, **support, **check}
 
     def inputs(self) -> dict:
         return {self.upstream.folder: self.upstream.fingerprint, "previous": str(self.previous_labels)}
@@ -458,12 +463,21 @@ class LabelStage(Stage[Scene, None]):
         made = sorted(scene.pairs) if self.shift is not None else todo
         labels = {v: self._without_edges(self._made(scene.name, v, source, raycaster)) for v in made}
         delta = self._scene_shift(scene, labels) if self.shift is not None else 0.0
+        images = self._check_images(scene) if self.check is not None and todo else None
+        dropped = labelled = 0
         for v in todo:
             label = labels[v]
+            shifted = np.where(label > 0, label + np.float32(delta), 0) if delta else label
+            if images is not None:
+                contradicted = self._contradicted(scene, v, shifted, *images)
+                dropped, labelled = dropped + int(contradicted.sum()), labelled + int((shifted > 0).sum())
+                label, shifted = (np.where(contradicted, np.float32(0), x) for x in (label, shifted))
             if self.spread:
                 write_pfm(self.layout.label_spread(scene.name, v), self._spread(scene.name, v, label))
-            shifted = np.where(label > 0, label + np.float32(delta), 0) if delta else label
             write_pfm(self.layout.label(scene.name, v), shifted.astype(np.float32))
+        if images is not None:
+            share = 100 * dropped / max(labelled, 1)
+            log.info("%s: the photographs contradict %.1f %% of the labels (dropped)", scene.name, share)
 
     def _made(self, scene: str, view: int, source: LabelSource, raycaster: RaycastScene | None) -> np.ndarray:
         """View ``view``'s label before any shift: the mesh ray-cast (within ``support_px`` of the view's filtered
@@ -481,6 +495,20 @@ class LabelStage(Stage[Scene, None]):
         if self.support_px > 0:
             supported = scipy.ndimage.binary_dilation(supported, np.ones((3, 3), bool), iterations=self.support_px)
         return np.where(supported, label, np.float32(0)).astype(np.float32)
+
+    def _check_images(self, scene: Scene) -> tuple[dict[int, torch.Tensor], dict[int, Camera]]:
+        """Every view's gray ``check.image_set`` image under the round's light and its camera: what the photometric
+        check reads."""
+        gray, cameras = {}, {}
+        for v, view in scene.views.items():
+            image, cameras[v] = view_image(view, self.light, self.check.image_set)
+            gray[v] = torch.as_tensor(image, device=self.device).float().mean(-1)[None, None]
+        return gray, cameras
+
+    def _contradicted(self, scene: Scene, view: int, label: np.ndarray, gray: dict, cameras: dict) -> np.ndarray:
+        """Where the photographs prefer another depth than ``label`` (the view's label as it is written)."""
+        sources = [s for s, _ in scene.pairs.get(view, [])]
+        return self.check.contradicted(label, view, gray, cameras, sources, self.device)
 
     def _without_edges(self, label: np.ndarray) -> np.ndarray:
         """``label`` without the pixels within ``edge_margin`` of its own depth edges (as it is when off)."""

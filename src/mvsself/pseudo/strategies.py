@@ -21,6 +21,7 @@ from mvsself.params import ConsistencyLabelsParams, Fusion, MeshLabelsParams
 from mvsself.pseudo.layout import RoundLayout
 from mvsself.pseudo.runner import Stage
 from mvsself.pseudo.stages import FilterStage, FuseStage, LabelStage, SurfaceStage
+from mvsself.recon.photo_check import PhotometricCheck
 from mvsself.recon.shift import PhotometricShift
 from mvsself.recon.surface import PoissonSurface
 from mvsself.types import Camera, Scene
@@ -45,6 +46,7 @@ class RoundParts:
     shift: PhotometricShift | None = None  # the labels' per-scene shift (None: as made)
     device: torch.device | str = "cpu"
     thresholds_unit: str = "scene"  # of the label quality's thresholds: "scene" or "interval"
+    check: PhotometricCheck | None = None  # the labels the photographs contradict dropped (None: all kept)
 
 
 class LabelStrategy(ABC):
@@ -67,6 +69,7 @@ class LabelStrategy(ABC):
             parts.thresholds,
             **options,
             shift=parts.shift,
+            check=parts.check,
             light=parts.light,
             device=parts.device,
             thresholds_unit=parts.thresholds_unit,

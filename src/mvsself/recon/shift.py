@@ -28,7 +28,7 @@ from mvsself.geometry.warping import project_depth_hypotheses, relative_pose, sa
 from mvsself.params import LabelShiftParams
 from mvsself.types import Camera
 
-__all__ = ["PhotometricShift", "ShiftEstimate", "parabola_minimum"]
+__all__ = ["PhotometricShift", "ShiftEstimate", "parabola_minimum", "window_inside", "zncc_cost"]
 
 _CHUNK = 8  # shifts warped at once: bounds memory to a few copies of (chunk, H, W)
 
@@ -127,32 +127,34 @@ class PhotometricShift(LabelShiftParams):
                 chunk = offsets[start : start + _CHUNK]
                 hypotheses = (label[None] + chunk.view(-1, 1, 1))[None]  # (1, d, H, W)
                 uv, _ = project_depth_hypotheses(hypotheses, K_ref, K_src, src_T_ref)
-                inside = self._window_inside(uv, gray[s].shape[-2:])
+                inside = window_inside(uv, gray[s].shape[-2:], self.window)
                 warped = sample_source(gray[s], uv)[0, 0]  # (d, H, W)
-                c = self._zncc_cost(reference[0, 0], warped)
+                c = zncc_cost(reference[0, 0], warped, self.window)
                 cost[start : start + len(chunk)] += torch.where(inside[0], c, torch.nan)
         cost /= len(sources)
         return torch.where(label[None] > 0, cost, torch.nan)
 
-    def _window_inside(self, uv: Tensor, size: tuple[int, int]) -> Tensor:
-        """Whether a pixel's whole patch falls inside the source image: a patch that reaches past its border
-        (zeros) would change with the shift and pull it one way."""
-        margin, (height, width) = self.window // 2, size
-        u, v = uv[..., 0], uv[..., 1]
-        return (u >= margin) & (u <= width - 1 - margin) & (v >= margin) & (v <= height - 1 - margin)
 
-    def _zncc_cost(self, reference: Tensor, warped: Tensor) -> Tensor:
-        """1 - ZNCC of ``window``-sized patches of ``reference`` ``(H, W)`` and each of ``warped`` ``(d, H, W)``."""
-        radius = self.window // 2
+def window_inside(uv: Tensor, size: tuple[int, int], window: int) -> Tensor:
+    """Whether a pixel's whole ``window``-sized patch falls inside a source image of ``size``: a patch that
+    reaches past its border (zeros) would change with the depth and pull it one way."""
+    margin, (height, width) = window // 2, size
+    u, v = uv[..., 0], uv[..., 1]
+    return (u >= margin) & (u <= width - 1 - margin) & (v >= margin) & (v <= height - 1 - margin)
 
-        def box(x: Tensor) -> Tensor:
-            return F.avg_pool2d(x[:, None], self.window, 1, radius, count_include_pad=False)[:, 0]
 
-        ref = reference[None]
-        mean_r, mean_w = box(ref), box(warped)
-        var_r, var_w = box(ref * ref) - mean_r**2, box(warped * warped) - mean_w**2
-        covariance = box(ref * warped) - mean_r * mean_w
-        return 1 - covariance / (var_r.clamp_min(1e-6) * var_w.clamp_min(1e-6)).sqrt()
+def zncc_cost(reference: Tensor, warped: Tensor, window: int) -> Tensor:
+    """1 - ZNCC of ``window``-sized patches of ``reference`` ``(H, W)`` and each of ``warped`` ``(d, H, W)``."""
+    radius = window // 2
+
+    def box(x: Tensor) -> Tensor:
+        return F.avg_pool2d(x[:, None], window, 1, radius, count_include_pad=False)[:, 0]
+
+    ref = reference[None]
+    mean_r, mean_w = box(ref), box(warped)
+    var_r, var_w = box(ref * ref) - mean_r**2, box(warped * warped) - mean_w**2
+    covariance = box(ref * warped) - mean_r * mean_w
+    return 1 - covariance / (var_r.clamp_min(1e-6) * var_w.clamp_min(1e-6)).sqrt()
 
 
 def parabola_minimum(shifts: np.ndarray, cost: np.ndarray) -> float:

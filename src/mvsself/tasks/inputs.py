@@ -24,6 +24,7 @@ from mvsself.data.synthetic import SyntheticWriter
 from mvsself.data.synthetic.textures import texture_photo_path
 from mvsself.losses.pseudo import SPREAD_KINDS
 from mvsself.models.checkpoint import checked_state_dict
+from mvsself.recon.photo_check import PhotometricCheck
 from mvsself.recon.shift import PhotometricShift
 from mvsself.systems.pseudo_supervised import check_synthesis
 from mvsself.tasks.building import build_datamodule, build_unseen_datamodule
@@ -54,7 +55,8 @@ def check_inputs(
             check_checkpoint(cfg, path)
     datamodule = check_data(cfg)
     if pseudo_labels and datamodule is not None:
-        check_label_shift_images(callback.labeler.shift, datamodule.scenes("train"))
+        check_label_images(callback.labeler.shift, "shift", datamodule.scenes("train"))
+        check_label_images(callback.labeler.check, "check", datamodule.scenes("train"))
 
 
 def check_unseen_scene(cfg: DictConfig) -> None:
@@ -116,15 +118,15 @@ def check_data(cfg: DictConfig) -> MVSDataModule | None:
     return datamodule
 
 
-def check_label_shift_images(shift: PhotometricShift | None, scenes: list[Scene]) -> None:
-    """Every training view has an image of the set the labels' shift matches (``pseudo.shift.image_set``): a
-    round would otherwise stop at its first shift, after the initialisation and the round's inference."""
-    if shift is None or shift.image_set != "hr":  # every view has its training images
+def check_label_images(part: PhotometricShift | PhotometricCheck | None, name: str, scenes: list[Scene]) -> None:
+    """Every training view has an image of the set the labels' shift or check (``pseudo.<name>``) matches on: a
+    round would otherwise stop at its labels, after the initialisation and the round's inference."""
+    if part is None or part.image_set != "hr":  # every view has its training images
         return
     for scene in scenes:
         for v, view in sorted(scene.views.items()):
             if not view.hr_images:
                 raise FileNotFoundError(
-                    f"pseudo.shift.image_set='hr': {scene.name} view {v} has no high-resolution image (this data "
-                    "has none): set pseudo.shift.image_set=train, or pseudo/shift=none"
+                    f"pseudo.{name}.image_set='hr': {scene.name} view {v} has no high-resolution image (this data "
+                    f"has none): set pseudo.{name}.image_set=train, or pseudo/{name}=none"
                 )

@@ -15,10 +15,11 @@
 # shift is one too) the mesh labels beat more unsupervised steps on the cloud in 3 of 5 seeds and on the held-out
 # depth in 5 of 5 (docs/results.md, "Taking the lean out" and "Two more seeds of the fair control"); with both
 # shifts, from this preset's 150-step initialisation, in 1 of 5 and 4 of 5 ("The fair control with both shifts as
-# defaults"); with the labels within a pixel of the fused depths and the unsupervised loss on the rest (the
-# defaults since), in 3 of 5 and 3 of 5, and better than the paper's labels on the cloud in 5 of 5 ("Labels where
-# the fusion has depths"). Every arm is also scored on the unseen scene (eval.unseen). The paper's protocol:
-# pseudo/shift=none eval.shift=false pseudo.labels.support_px=null pseudo.synthesis.weight=0.
+# defaults"); with the labels within a pixel of the fused depths and the unsupervised loss on the rest, in 3 of 5
+# and 3 of 5, and better than the paper's labels on the cloud in 5 of 5 ("Labels where the fusion has depths");
+# with the labels the photographs contradict dropped as well (the defaults since), in 4 of 5 and 5 of 5 ("Labels
+# the photographs contradict"). Every arm is also scored on the unseen scene (eval.unseen). The paper's protocol:
+# pseudo/shift=none eval.shift=false pseudo.labels.support_px=null pseudo/check=none pseudo.synthesis.weight=0.
 defaults:
   - override /data: synthetic
   - override /trainer: cpu

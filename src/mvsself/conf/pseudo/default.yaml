@@ -11,6 +11,10 @@ defaults:
   # photometric (the default: a lean the labels inherit is taken out, docs/results.md "The method's effect by
   # default") or none (the paper's labels as made). python run.py pseudo/shift=none
   - shift: photometric
+  # Whether each label the photographs contradict is dropped (conf/pseudo/check/): photometric (the default since
+  # 2026-12-24: docs/results.md, "Labels the photographs contradict") or none (every label kept, the paper's).
+  # python run.py pseudo/check=none
+  - check: photometric
 
 # Outer iterations T, each `epochs_per_round` epochs of `batches_per_epoch` batches (null = all).
 # Rounds need a length: from the same seed-3 labels, 80 steps left the held-out error at 7.35 mm
@@ -76,6 +80,7 @@ callback:
     labels: ${pseudo.labels}
     per_round: ${pseudo.per_round}
     shift: ${pseudo.shift}
+    check: ${pseudo.check}
     # HRR: the high-resolution images with more levels (n_levels null = training levels +
     # log2 of the size ratio). LRI ablation: image_set=train.
     inference:
