@@ -33,15 +33,17 @@ import torch
 from omegaconf import OmegaConf
 from scipy.ndimage import distance_transform_cdt, maximum_filter, minimum_filter
 
-from mvsself.data.dataset import view_image
 from mvsself.data.synthetic.generator import GeneratorConfig, build_rig, objects_seen, scan_objects
 from mvsself.data.synthetic.textures import load_texture_photo
 from mvsself.data.transforms import resize_depth
 from mvsself.geometry.cameras import scale_intrinsics
 from mvsself.io import read_pfm
 from mvsself.pseudo import RoundLayout
+from mvsself.pseudo.labeler import round_light
+from mvsself.pseudo.stages import scene_photographs
 from mvsself.recon import PhotometricCheck
 from mvsself.recon.render import RaycastScene
+from mvsself.recon.shift import gray_images
 
 THRESHOLDS = (0.5, 1.0, 2.0)
 SUPPORT_BINS = {"0": (0, 0), "1": (1, 1), "2": (2, 2), "3-4": (3, 4), "5+": (5, np.inf)}  # pixels from the fused depths
@@ -104,6 +106,19 @@ def round_maps(round_: RoundLayout, scene, view: int, label: np.ndarray) -> dict
     return maps
 
 
+def print_shares(title: str, table: dict[str, list]) -> None:
+    """A table of ``table``'s parts (label - truth errors): each one's share of all, mean, median bias, <=2."""
+    if not table:
+        return
+    total = sum(np.concatenate(parts).size for parts in table.values())
+    print(f"\n| {title} | share | mean | median bias | <=2 |\n|---|---|---|---|---|")
+    for key, parts in table.items():
+        s = summarise(np.concatenate(parts).astype(np.float64))
+        if s["pixels"]:
+            cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
+            print(f"| {key} | {100 * s['pixels'] / total:.1f} % | {cells} |")
+
+
 def check_set(cfg) -> str:
     """The images the run's labels were inferred from: those the check matches on, as in the round."""
     return cfg.pseudo.callback.labeler.inference.image_set
@@ -112,14 +127,9 @@ def check_set(cfg) -> str:
 def photographs(cfg, datamodule, scene) -> tuple[dict[int, torch.Tensor], dict]:
     """Every view's gray image of the check's set under the round's light (as the labeler chooses it), and its
     camera."""
-    light = cfg.pseudo.callback.labeler.inference.light
-    if light is None:
-        light = next((light for light in datamodule.lights["test"] if light in scene.lights), scene.lights[0])
-    gray, cameras = {}, {}
-    for v, view in scene.views.items():
-        image, cameras[v] = view_image(view, light, check_set(cfg))
-        gray[v] = torch.as_tensor(image).float().mean(-1)[None, None]
-    return gray, cameras
+    light = round_light(datamodule, datamodule.scenes("train"), cfg.pseudo.callback.labeler.inference.light)
+    images, cameras = scene_photographs(scene, sorted(scene.views), check_set(cfg), light, "check")
+    return gray_images(images), cameras
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -199,23 +209,8 @@ def main(argv: list[str] | None = None) -> None:
                 keys = ("mean", "median", "bias", "median bias", "<=0.5", "<=1", "<=2")
                 cells = [f"{s.get(k, 0):.3f}" for k in keys]
                 print(f"| {name} | {support} | {s['pixels']} | " + " | ".join(cells) + " |")
-        if by_support:
-            total = sum(np.concatenate(parts).size for parts in by_support.values())
-            print("\n| labels from the fused depths | share | mean | median bias | <=2 |\n|---|---|---|---|---|")
-            for key, parts in by_support.items():
-                s = summarise(np.concatenate(parts).astype(np.float64))
-                if s["pixels"]:
-                    share = 100 * s["pixels"] / total
-                    cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
-                    print(f"| {key} | {share:.1f} % | {cells} |")
-        if by_check:
-            total = sum(np.concatenate(parts).size for parts in by_check.values())
-            print("\n| labels, photometric check | share | mean | median bias | <=2 |\n|---|---|---|---|---|")
-            for key, parts in by_check.items():
-                s = summarise(np.concatenate(parts).astype(np.float64))
-                if s["pixels"]:
-                    cells = f"{s['mean']:.2f} | {s['median bias']:+.2f} | {100 * s['<=2']:.1f} %"
-                    print(f"| {key} | {100 * s['pixels'] / total:.1f} % | {cells} |")
+        print_shares("labels from the fused depths", by_support)
+        print_shares("labels, photometric check", by_check)
 
 
 if __name__ == "__main__":

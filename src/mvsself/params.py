@@ -240,6 +240,16 @@ class ConsistencyLabelsParams:
     spread: bool = False
 
 
+def _check_matching(window: int, n_src_views: int, image_set: str) -> None:
+    """The ZNCC matching's values that the labels' shift and check share."""
+    if window < 3 or window % 2 == 0:
+        raise ValueError(f"window must be an odd number of pixels >= 3, got {window}")
+    if n_src_views < 1:
+        raise ValueError(f"n_src_views must be >= 1, got {n_src_views}")
+    if image_set not in ("hr", "train"):
+        raise ValueError(f"image_set must be 'hr' or 'train', got {image_set!r}")
+
+
 @dataclass(frozen=True)
 class LabelShiftParams:
     """A round's labels moved along each view's optical axis by the one depth shift per scene that the
@@ -260,12 +270,7 @@ class LabelShiftParams:
             raise ValueError(f"max_shift must be positive (depth intervals), got {self.max_shift}")
         if self.steps < 1:
             raise ValueError(f"steps must be >= 1 (shifts on each side of 0), got {self.steps}")
-        if self.window < 3 or self.window % 2 == 0:
-            raise ValueError(f"window must be an odd number of pixels >= 3, got {self.window}")
-        if self.n_src_views < 1:
-            raise ValueError(f"n_src_views must be >= 1, got {self.n_src_views}")
-        if self.image_set not in ("hr", "train"):
-            raise ValueError(f"image_set must be 'hr' or 'train', got {self.image_set!r}")
+        _check_matching(self.window, self.n_src_views, self.image_set)
 
 
 @dataclass(frozen=True)
@@ -294,12 +299,7 @@ class LabelCheckParams:
             raise ValueError(f"tolerance must be >= 0 and below search ({self.search} px), got {self.tolerance}")
         if self.min_gap < 0:
             raise ValueError(f"min_gap must be >= 0 (of 1 - ZNCC), got {self.min_gap}")
-        if self.window < 3 or self.window % 2 == 0:
-            raise ValueError(f"window must be an odd number of pixels >= 3, got {self.window}")
-        if self.n_src_views < 1:
-            raise ValueError(f"n_src_views must be >= 1, got {self.n_src_views}")
-        if self.image_set not in ("hr", "train"):
-            raise ValueError(f"image_set must be 'hr' or 'train', got {self.image_set!r}")
+        _check_matching(self.window, self.n_src_views, self.image_set)
 
 
 @dataclass

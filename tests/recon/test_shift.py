@@ -3,10 +3,10 @@
 
 import numpy as np
 import pytest
-import torch
 
 from mvsself.params import LabelCheckParams, LabelShiftParams
 from mvsself.recon import PhotometricCheck, PhotometricShift
+from mvsself.recon.shift import gray_images
 from mvsself.types import Camera
 
 WIDTH, HEIGHT, FOCAL = 96, 72, 300.0  # a pixel is 1.7 scene units on the plane
@@ -135,14 +135,10 @@ def test_test_time_views_are_moved_by_the_shift_their_photographs_prefer():
 PIXEL = PLANE_Z**2 / (FOCAL * np.mean([np.hypot(*CENTRES[s]) for s, _ in PAIRS[0]]))
 
 
-def _gray(images: dict[int, np.ndarray]) -> dict[int, torch.Tensor]:
-    return {v: torch.as_tensor(image).mean(-1)[None, None] for v, image in images.items()}
-
-
 def _contradicted(depths, images, cameras, view: int = 0, check: PhotometricCheck | None = None) -> np.ndarray:
     sources = [s for s, _ in PAIRS[view]]
     check = PhotometricCheck() if check is None else check
-    return check.contradicted(depths[view], view, _gray(images), cameras, sources)
+    return check.contradicted(depths[view], view, gray_images(images), cameras, sources)
 
 
 def test_labels_on_the_surface_are_not_contradicted():
@@ -186,7 +182,7 @@ def test_what_the_photographs_cannot_judge_stays():
     leaning = {v: d + 0.7 * PIXEL for v, d in depths.items()}
     flat = {v: np.full_like(image, 0.5) for v, image in images.items()}  # no texture: every depth looks alike
     assert not _contradicted(leaning, flat, cameras).any()
-    assert not PhotometricCheck().contradicted(leaning[0], 0, _gray(images), cameras, []).any()
+    assert not PhotometricCheck().contradicted(leaning[0], 0, gray_images(images), cameras, []).any()
     holes = np.where(np.arange(WIDTH) < WIDTH // 2, 0, leaning[0]).astype(np.float32)
     contradicted = _contradicted({**leaning, 0: holes}, images, cameras)
     assert not contradicted[:, : WIDTH // 2].any() and contradicted[:, WIDTH // 2 :].mean() > 0.5

@@ -71,6 +71,16 @@ def inference_levels(net: torch.nn.Module, datamodule: MVSDataModule, width: int
     return levels_for(net.n_levels, train[0], width) if train else net.n_levels
 
 
+def round_light(datamodule: MVSDataModule, scenes: list[Scene], light: int | None = None) -> int:
+    """The light a round infers, shifts and checks its labels under: ``light`` if given, else the first of the test
+    lights the scenes have, else their first."""
+    if light is not None:
+        return light
+    lights = scenes[0].lights
+    wanted = [l for l in datamodule.lights["test"] if l in lights]
+    return wanted[0] if wanted else lights[0]
+
+
 # the parts of a labeler whose fields ``per_round`` may set round by round
 PARTS = ("inference", "consistency", "fusion", "surface", "labels", "shift", "check")
 
@@ -210,11 +220,7 @@ class PseudoLabeler:
         return metrics
 
     def _light(self, datamodule: MVSDataModule, scenes: list[Scene]) -> int:
-        if self.inference.light is not None:
-            return self.inference.light
-        lights = scenes[0].lights
-        wanted = [l for l in datamodule.lights["test"] if l in lights]
-        return wanted[0] if wanted else lights[0]
+        return round_light(datamodule, scenes, self.inference.light)
 
     @staticmethod
     def _training_cameras(datamodule: MVSDataModule, scene: Scene) -> dict[int, Camera]:

@@ -53,7 +53,7 @@ from mvsself.recon.fuse import fuse_points, view_points
 from mvsself.recon.meshes import read_mesh, write_mesh
 from mvsself.recon.photo_check import PhotometricCheck
 from mvsself.recon.render import RaycastScene
-from mvsself.recon.shift import PhotometricShift, ShiftEstimate
+from mvsself.recon.shift import PhotometricShift, ShiftEstimate, gray_images
 from mvsself.recon.surface import EmptyCloudError, PoissonSurface
 from mvsself.types import Camera, Scene
 
@@ -104,21 +104,37 @@ class LabelSource(StrEnum):
     PREVIOUS = "previous"  # MLF found no surface: the previous round's labels, else none
 
 
-def scene_shift(
-    shift: PhotometricShift, scene: Scene, depths: dict[int, np.ndarray], light: int, device: torch.device | str = "cpu"
-) -> ShiftEstimate:
-    """The photometric shift of ``depths`` (view -> depth map of ``scene``, 0 = none), searched on the scene's
-    ``shift.image_set`` images under ``light`` over its depth interval; no ground truth is read."""
+Photographs = tuple[dict[int, np.ndarray], dict[int, Camera]]  # view -> (H, W, 3) image in [0, 1]; its camera
+
+
+def scene_photographs(scene: Scene, views, image_set: str, light: int, part: str = "shift") -> Photographs:
+    """The ``image_set`` image of each of ``views`` of ``scene`` under ``light`` and its camera for the image's
+    size; a view without one is named, with the way out of ``pseudo.<part>``, the part that reads them."""
     images, cameras = {}, {}
-    for v in depths:
+    for v in views:
         view = scene.views[v]
-        files = view.image_files(shift.image_set)
+        files = view.image_files(image_set)
         if light not in files:
             raise FileNotFoundError(
-                f"{scene.name} view {v}: no {shift.image_set!r} image under light {light} for pseudo.shift "
-                f"(its lights: {sorted(files)}): set pseudo.shift.image_set=train or pseudo/shift=none"
+                f"{scene.name} view {v}: no {image_set!r} image under light {light} for pseudo.{part} "
+                f"(its lights: {sorted(files)}): set pseudo.{part}.image_set=train or pseudo/{part}=none"
             )
-        images[v], cameras[v] = view_image(view, light, shift.image_set)
+        images[v], cameras[v] = view_image(view, light, image_set)
+    return images, cameras
+
+
+def scene_shift(
+    shift: PhotometricShift,
+    scene: Scene,
+    depths: dict[int, np.ndarray],
+    light: int,
+    device: torch.device | str = "cpu",
+    photographs: Photographs | None = None,
+) -> ShiftEstimate:
+    """The photometric shift of ``depths`` (view -> depth map of ``scene``, 0 = none), searched on the scene's
+    ``shift.image_set`` images under ``light`` (``photographs``, read here when not given) over its depth interval;
+    no ground truth is read."""
+    images, cameras = photographs or scene_photographs(scene, depths, shift.image_set, light)
     interval = scene_interval(scene.views[v].camera for v in depths)
     return shift.estimate(depths, images, cameras, scene.pairs, interval, device)
 
@@ -462,20 +478,21 @@ class LabelStage(Stage[Scene, None]):
         # the shift needs every view's label, so with a shift all are made before any is written
         made = sorted(scene.pairs) if self.shift is not None else todo
         labels = {v: self._without_edges(self._made(scene.name, v, source, raycaster)) for v in made}
-        delta = self._scene_shift(scene, labels) if self.shift is not None else 0.0
-        images = self._check_images(scene) if self.check is not None and todo else None
+        read: dict[str, Photographs] = {}  # each image set read once, for the shift and the check alike
+        delta = self._scene_shift(scene, labels, read) if self.shift is not None else 0.0
+        gray = self._check_images(scene, read) if self.check is not None and todo else None
         dropped = labelled = 0
         for v in todo:
             label = labels[v]
             shifted = np.where(label > 0, label + np.float32(delta), 0) if delta else label
-            if images is not None:
-                contradicted = self._contradicted(scene, v, shifted, *images)
+            if gray is not None:
+                contradicted = self._contradicted(scene, v, shifted, *gray)
                 dropped, labelled = dropped + int(contradicted.sum()), labelled + int((shifted > 0).sum())
                 label, shifted = (np.where(contradicted, np.float32(0), x) for x in (label, shifted))
             if self.spread:
                 write_pfm(self.layout.label_spread(scene.name, v), self._spread(scene.name, v, label))
             write_pfm(self.layout.label(scene.name, v), shifted.astype(np.float32))
-        if images is not None:
+        if gray is not None:
             share = 100 * dropped / max(labelled, 1)
             log.info("%s: the photographs contradict %.1f %% of the labels (dropped)", scene.name, share)
 
@@ -496,14 +513,18 @@ class LabelStage(Stage[Scene, None]):
             supported = scipy.ndimage.binary_dilation(supported, np.ones((3, 3), bool), iterations=self.support_px)
         return np.where(supported, label, np.float32(0)).astype(np.float32)
 
-    def _check_images(self, scene: Scene) -> tuple[dict[int, torch.Tensor], dict[int, Camera]]:
-        """Every view's gray ``check.image_set`` image under the round's light and its camera: what the photometric
-        check reads."""
-        gray, cameras = {}, {}
-        for v, view in scene.views.items():
-            image, cameras[v] = view_image(view, self.light, self.check.image_set)
-            gray[v] = torch.as_tensor(image, device=self.device).float().mean(-1)[None, None]
-        return gray, cameras
+    def _photographs(self, scene: Scene, part: str, read: dict[str, Photographs]) -> Photographs:
+        """Every view's ``pseudo.<part>.image_set`` image under the round's light and its camera, read once per
+        image set (``read``: the sets read so far for this scene)."""
+        image_set = getattr(self, part).image_set
+        if image_set not in read:
+            read[image_set] = scene_photographs(scene, sorted(scene.views), image_set, self.light, part)
+        return read[image_set]
+
+    def _check_images(self, scene: Scene, read: dict[str, Photographs]) -> tuple[dict[int, torch.Tensor], dict]:
+        """Every view's gray image for the photometric check, and its camera."""
+        images, cameras = self._photographs(scene, "check", read)
+        return gray_images(images, self.device), cameras
 
     def _contradicted(self, scene: Scene, view: int, label: np.ndarray, gray: dict, cameras: dict) -> np.ndarray:
         """Where the photographs prefer another depth than ``label`` (the view's label as it is written)."""
@@ -516,12 +537,14 @@ class LabelStage(Stage[Scene, None]):
             return label
         return np.where(depth_edges(label, self.edge_margin, EDGE_JUMP), np.float32(0), label).astype(np.float32)
 
-    def _scene_shift(self, scene: Scene, labels: dict[int, np.ndarray]) -> float:
+    def _scene_shift(self, scene: Scene, labels: dict[int, np.ndarray], read: dict[str, Photographs]) -> float:
         """The scene's shift: read back when a stopped run chose it already, else chosen and written first."""
         path = self.layout.label_shift(scene.name)
         if path.is_file():
             return float(json.loads(path.read_text())["shift"])
-        estimate = scene_shift(self.shift, scene, labels, self.light, self.device)
+        images, cameras = self._photographs(scene, "shift", read)
+        photographs = {v: images[v] for v in labels}, {v: cameras[v] for v in labels}
+        estimate = scene_shift(self.shift, scene, labels, self.light, self.device, photographs)
         if estimate.at_edge:
             log.warning(
                 "%s: the labels' photometric cost is lowest at the end of the search (shift %+.3f); "

@@ -28,7 +28,7 @@ from mvsself.geometry.warping import project_depth_hypotheses, relative_pose, sa
 from mvsself.params import LabelShiftParams
 from mvsself.types import Camera
 
-__all__ = ["PhotometricShift", "ShiftEstimate", "parabola_minimum", "window_inside", "zncc_cost"]
+__all__ = ["PhotometricShift", "ShiftEstimate", "gray_images", "parabola_minimum", "window_inside", "zncc_cost"]
 
 _CHUNK = 8  # shifts warped at once: bounds memory to a few copies of (chunk, H, W)
 
@@ -73,7 +73,7 @@ class PhotometricShift(LabelShiftParams):
         ``(H, W, 3)`` in [0, 1]) seen by ``cameras`` (their ``K`` for the images' size) and ranked by ``pairs``."""
         shifts = self.grid(interval)
         offsets = torch.as_tensor(shifts, dtype=torch.float32, device=device)
-        gray = {v: torch.as_tensor(image, device=device).float().mean(-1)[None, None] for v, image in images.items()}
+        gray = gray_images(images, device)
         total, pixels = torch.zeros(len(shifts), dtype=torch.float64, device=device), 0
         for v, depth in sorted(depths.items()):
             sources = [s for s, _ in pairs.get(v, []) if s in gray and s != v][: self.n_src_views]
@@ -133,6 +133,11 @@ class PhotometricShift(LabelShiftParams):
                 cost[start : start + len(chunk)] += torch.where(inside[0], c, torch.nan)
         cost /= len(sources)
         return torch.where(label[None] > 0, cost, torch.nan)
+
+
+def gray_images(images: Mapping[int, np.ndarray], device: torch.device | str = "cpu") -> dict[int, Tensor]:
+    """Each ``(H, W, 3)`` image as the ``(1, 1, H, W)`` mean of its channels, what the ZNCC matches."""
+    return {v: torch.as_tensor(image, device=device).float().mean(-1)[None, None] for v, image in images.items()}
 
 
 def window_inside(uv: Tensor, size: tuple[int, int], window: int) -> Tensor:
